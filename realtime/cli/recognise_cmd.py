@@ -6,7 +6,9 @@ import argparse
 import json
 import sys
 
-from recognition import classify, report
+# recognition (scikit-learn, scipy.stats) is imported when this command runs, not at parser
+# build time: every `hman …` builds the whole parser, and the import would cost `hman sim`,
+# `hman run` and `hman check` ~0.5 s each (tens of seconds under the vcan VM's TCG).
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -19,17 +21,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "the paper's. Bad or unfinished files are skipped with a warning.",
     )
     p.add_argument("dir", metavar="DIR", help="campaign folder (recordings, searched recursively)")
+    p.add_argument("--repeats", type=int, help="CV repetitions (default: recognition.classify.REPEATS)")
     p.add_argument(
-        "--repeats", type=int, default=classify.REPEATS, help="CV repetitions (default: %(default)s)"
-    )
-    p.add_argument(
-        "--gmm-repeats", type=int, default=classify.GMM_REPEATS, help="GMM repetitions (default: %(default)s)"
+        "--gmm-repeats", type=int, help="GMM repetitions (default: recognition.classify.GMM_REPEATS)"
     )
     p.add_argument(
         "--seed", type=int, default=0, help="seed of the CV splits and GMM inits (default: %(default)s)"
     )
     p.add_argument("--jobs", type=int, default=2, help="processes loading recordings (default: %(default)s)")
-    p.add_argument("--no-cache", action="store_true", help=f"ignore and do not write DIR/{report.CACHE_NAME}")
+    p.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="ignore and do not write DIR's feature cache (recognition.report.CACHE_NAME)",
+    )
     p.add_argument("--no-subsets", action="store_true", help="skip the MP subset table")
     p.add_argument("--json", action="store_true", help="print the results as JSON instead of tables")
     p.add_argument("--plot", metavar="OUT_DIR", help="write confusion matrices and bar charts (PNG) there")
@@ -37,6 +41,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from recognition import classify, report
+
+    if args.repeats is None:
+        args.repeats = classify.REPEATS
+    if args.gmm_repeats is None:
+        args.gmm_repeats = classify.GMM_REPEATS
     if args.repeats < 1 or args.gmm_repeats < 0:
         print("hman recognise: --repeats must be ≥ 1 and --gmm-repeats ≥ 0", file=sys.stderr)
         return 2

@@ -3,7 +3,12 @@
 * ``hman sim`` (the emulated robot) in one process, ``hman run`` (the master: drives over
   CANopen, Net F/T, the 1 kHz loop flat out in lockstep, the DEKF) in another; ``candump -L``
   captures the whole conversation, which is decoded with config/hman.dbc.
-* SIGKILL of ``hman sim`` mid-trial: ``hman run`` must notice the lost heartbeat and stop safely.
+* SIGKILL of ``hman sim`` mid-trial: ``hman run`` must notice the lost heartbeat, stop safely
+  and close its recording, which must hold the force samples candump saw.
+
+The MCAP recording (``hman run --record``, when it exists) is checked on the SIGKILL test's
+short run everywhere, and on the full trial natively only: recording that trial would multiply
+its VM time under TCG by 3-5 (docs/vcan-testing.md, "The stack tests").
 
 Both processes read a config generated per test (config/hman.yaml + tests/vcan/stack_config.yaml:
 wall-clock bounds raised for the TCG VM, surface 12 mm away). Lockstep makes every number of a
@@ -13,13 +18,13 @@ trial independent of the VM's speed; nothing here measures or asserts wall-clock
 from __future__ import annotations
 
 import math
-import os
 import secrets
 import signal
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -31,6 +36,7 @@ from vcan_stack import (
     STOP_BOUND,
     Candump,
     Child,
+    Frame,
     RecordProbe,
     check_mcap,
     hman_argv,
@@ -75,6 +81,52 @@ FEATURES = {  # hman run's estimate name -> ObjectConfig field
 }
 
 
+def capture_fz(frames: list[Frame], db: Any, cfg: Any) -> list[float]:
+    """Fz (N) of every short-data sample in a capture, paired as the master pairs them
+    (base+5, then base+6 of the same request), decoded with the DBC and checked against the
+    stack's NetFtCodec on the same bytes."""
+    from hman_driver.codecs.netft import NetFtCodec
+
+    fs = cfg.force_sensor
+    codec = NetFtCodec(fs.base_id, fs.counts_per_force, fs.counts_per_torque)
+    out: list[float] = []
+    last_xy: bytes | None = None
+    for f in frames:
+        if f.can_id == fs.base_id + 5:
+            last_xy = f.data
+        elif f.can_id == fs.base_id + 6:
+            assert last_xy is not None, "base+6 before base+5"
+            fz = db.decode_message(f.can_id, f.data)["Fz"]
+            assert fz == pytest.approx(codec.decode_short(last_xy, f.data).fz, abs=1e-12)
+            out.append(fz)
+            last_xy = None
+    return out
+
+
+def assert_recording_matches_capture(record: Path, fz: list[float], counts_per_force: float) -> int:
+    """The recording's wrench topic holds, for every cycle, the Fz that went over the bus
+    (NaN where no sample arrived). Returns how many cycles were compared."""
+    rec, topics = recorded_fz(record)
+    assert rec, f"{record}: no JSON wrench topic among {topics}"
+    # Lockstep, one short-data request per cycle, answered while the emulator lives: sample k of
+    # the capture is cycle k's (cycles count from the first SYNC of the cyclic phase, set-up's
+    # included); cycles after the last answer have none.
+    if all(c is not None for c, _ in rec):
+        got = [(c, fz[c] if c < len(fz) else math.nan) for c, _ in rec]  # type: ignore[index,operator]
+    else:  # no cycle numbers: the recording is the last len(rec) samples
+        got = list(zip([c for c, _ in rec], fz[-len(rec) :], strict=True))
+    half_count = 0.5 / counts_per_force
+    bad = [
+        (c, v, g)
+        for (c, v), (_, g) in zip(rec, got, strict=True)
+        if not (abs(v - g) <= half_count or (math.isnan(v) and math.isnan(g)))
+    ]
+    assert not bad, (
+        f"{len(bad)} of {len(rec)} recorded Fz differ from the capture (cycle, recorded, captured): {bad[:5]}"
+    )
+    return len(rec)
+
+
 @dataclass
 class TrialRun:
     """What one sim + run + candump session left behind."""
@@ -106,7 +158,10 @@ def trial_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TrialRun]:
         probe = RecordProbe(work)  # in parallel with the sim's start-up
         sim = start_sim(work, cfg, CHANNEL, OBJECT, "--seed", str(SEED))
         children.append(sim)
-        record = work / "trial.mcap" if probe.result() else None
+        # Recording this trial costs 3-5x its VM time under TCG (the recorder process encodes
+        # ~20 JSON messages a cycle; flat-out waits for it): in the VM the recording is checked
+        # on the SIGKILL test's short run instead, natively here too.
+        record = work / "trial.mcap" if probe.result() and not in_vm() else None
         args = [
             "run", "--interface", "socketcan", "--channel", CHANNEL, "--object", OBJECT,
             "--actions", "tap,indentation,sliding", "--pace", "flat-out",
@@ -114,6 +169,8 @@ def trial_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TrialRun]:
         ]  # fmt: skip
         if record is not None:
             args += ["--record", str(record)]
+        else:
+            args += probe.no_record_args()
         args += probe.progress_args(30.0)
         run = Child("run", hman_argv(*args), work)
         children.append(run)
@@ -128,8 +185,8 @@ def trial_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TrialRun]:
 
 
 def test_run_completes_and_estimates_land_near_the_object(trial_run: TrialRun) -> None:
-    """hman run against hman sim over vcan0: completes, writes its recording (when --record
-    exists), and its estimates are those of the object under the finger."""
+    """hman run against hman sim over vcan0: completes, writes its recording (natively, when
+    --record exists), and its estimates are those of the object under the finger."""
     from hman_driver.config import load_objects
 
     r = trial_run
@@ -170,7 +227,7 @@ def test_candump_capture_decodes_with_the_dbc(trial_run: TrialRun) -> None:
     decodes to what the stack's own codecs make of the same bytes; the force samples (Fz)
     match the recording when there is one, are physically sensible, and the capture is
     complete (one SYNC per emulator step, every force request answered)."""
-    from hman_driver.codecs.netft import OP_BIAS, OP_SHORT, NetFtCodec
+    from hman_driver.codecs.netft import OP_BIAS, OP_SHORT
     from hman_driver.config import load_config
 
     r = trial_run
@@ -207,20 +264,8 @@ def test_candump_capture_decodes_with_the_dbc(trial_run: TrialRun) -> None:
     first_bias = next(i for i, f in enumerate(requests) if f.data[0] == OP_BIAS)
     assert first_bias == 0
 
-    # Fz of every sample, paired as the master pairs them (base+5 then base+6 of one request),
-    # through cantools and through the stack's NetFtCodec.
-    codec = NetFtCodec(fs.base_id, fs.counts_per_force, fs.counts_per_torque)
-    fz_dbc: list[float] = []
-    last_xy: bytes | None = None
-    for f in frames:
-        if f.can_id == fs.base_id + 5:
-            last_xy = f.data
-        elif f.can_id == fs.base_id + 6:
-            assert last_xy is not None, "base+6 before base+5"
-            fz = db.decode_message(f.can_id, f.data)["Fz"]
-            assert fz == pytest.approx(codec.decode_short(last_xy, f.data).fz, abs=1e-12)
-            fz_dbc.append(fz)
-            last_xy = None
+    # Fz of every sample through cantools and through the stack's NetFtCodec.
+    fz_dbc = capture_fz(frames, db, cfg)
     assert len(fz_dbc) == ops[OP_SHORT]
     # Physics in SI, which a wrong scale factor or byte order would not give: free space right
     # after the bias reads ~0 N (noise 0.02 N); the run pressed into the sponge (contact at
@@ -230,28 +275,17 @@ def test_candump_capture_decodes_with_the_dbc(trial_run: TrialRun) -> None:
     assert 2.0 < max(fz_dbc) < cfg.safety.max_normal_force_n, max(fz_dbc)
 
     if r.record is not None:
-        rec, topics = recorded_fz(r.record)
-        assert rec, f"{r.record}: no JSON wrench topic among {topics}"
-        # Lockstep, one short-data request per cycle: sample k of the capture is cycle k's
-        # (cycles count from the first SYNC of the cyclic phase, set-up's included).
-        if all(c is not None for c, _ in rec):
-            got = [(c, fz_dbc[c] if c < len(fz_dbc) else math.nan) for c, _ in rec]  # type: ignore[index,operator]
-        else:  # no cycle numbers: the recording is the last len(rec) samples
-            got = list(zip([c for c, _ in rec], fz_dbc[-len(rec) :], strict=True))
-        half_count = 0.5 / fs.counts_per_force
-        bad = [(c, v, g) for (c, v), (_, g) in zip(rec, got, strict=True) if not abs(v - g) <= half_count]
-        assert not bad, (
-            f"{len(bad)} of {len(rec)} recorded Fz differ from the capture (cycle, recorded, captured): {bad[:5]}"
-        )
+        assert_recording_matches_capture(r.record, fz_dbc, fs.counts_per_force)
 
 
 def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
-    tmp_path: Path, vcan_bus, vcan_timeout: float
+    tmp_path: Path, vcan_bus: Callable[..., can.BusABC], vcan_timeout: float
 ) -> None:
     """SIGKILL ``hman sim`` while ``hman run`` is in its trial: the run detects the lost
     heartbeat (not a timeout of some other kind), exits non-zero naming it, leaves the drives
     safe on the wire (zero torque, quick stop, disable voltage, NMT pre-operational for each
-    node) and closes its recording."""
+    node) and closes its recording: a valid MCAP whose wrench topic holds, cycle by cycle, the
+    Fz that candump saw on the bus (decoded with the DBC)."""
     from hman_driver.cia402 import Command as Cw
     from hman_driver.config import load_config
 
@@ -267,10 +301,13 @@ def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
             for i in (0x000, sync_id, *torque_ids, *cw_ids)
         ]
     )
-    probe = RecordProbe(tmp_path)
-    sim = start_sim(tmp_path, cfg_path, CHANNEL, OBJECT)
+    dump = Candump(need_tool("candump", "can-utils"), CHANNEL, tmp_path / "candump.log")
+    sim: Child | None = None
     run: Child | None = None
     try:
+        dump.wait_ready(vcan_bus(), secrets.token_bytes(4), PROBE_ID, START_BOUND)
+        probe = RecordProbe(tmp_path)
+        sim = start_sim(tmp_path, cfg_path, CHANNEL, OBJECT)
         record = tmp_path / "killed.mcap" if probe.result() else None
         # Default durations: the trial lasts far longer than it takes to get to the kill.
         args = ["run", "--interface", "socketcan", "--channel", CHANNEL, "--object", OBJECT,
@@ -293,7 +330,7 @@ def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
         assert "trial aborted: SafetyStop: heartbeat lost from node(s)" in run.stdout, out
         assert "consecutive cycles" not in run.stdout, out
         lost = run.stdout.split("heartbeat lost from node(s)", 1)[1].splitlines()[0]
-        assert {int(n) for n in lost.split(",")} <= set(nodes) and lost.strip(), lost
+        assert lost.strip() and {int(n) for n in lost.split(",")} <= set(nodes), lost
 
         # The wire after the kill: everything hman run sent on the way out (read to the end:
         # the NMT pre-operational commands are its last frames).
@@ -313,20 +350,18 @@ def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
         assert last_torque == dict.fromkeys(nodes, 0), last_torque
         for n in nodes:
             assert controlwords[n][-2:] == [Cw.QUICK_STOP, Cw.DISABLE_VOLTAGE], (n, controlwords[n])
+
+        assert dump.stop() == 0
         if record is not None:
             check_mcap(record)
+            frames, _ = parse_candump(dump.path)
+            std = [f for f in frames if not (f.extended or f.error or f.remote)]
+            fz = capture_fz(std, load_dbc(), cfg)
+            assert len(fz) >= 100 - 10, f"{len(fz)} force samples in the capture"  # 100 SYNCs
+            n = assert_recording_matches_capture(record, fz, cfg.force_sensor.counts_per_force)
+            assert n >= len(fz) - 10, f"{n} cycles recorded, {len(fz)} samples on the bus"
     finally:
-        sim.kill()
-        if run is not None:
-            run.kill()
-
-
-# Under QEMU's software emulation the two-process, recorded trial of these tests did not finish
-# within the harness's VM bound on this project's CI machines (> 9 minutes of TCG). They run
-# natively (a host with vcan), and in the VM when HMAN_VCAN_STACK=1 asks for them; the harness
-# reports them as skipped with this reason otherwise. Issue #5 stays open until they fit CI.
-if in_vm() and not os.environ.get("HMAN_VCAN_STACK"):
-    pytestmark = pytest.mark.skip(
-        reason="two-process recorded trial too slow under TCG for the CI budget; "
-        "run natively or with HMAN_VCAN_STACK=1 (see docs/vcan-testing.md)"
-    )
+        dump.stop()
+        for child in (sim, run):
+            if child is not None:
+                child.kill()

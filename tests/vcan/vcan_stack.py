@@ -39,7 +39,6 @@ RUN_BOUND = 600.0  # a whole shortened trial, start-up included (the harness's V
 STOP_BOUND = 60.0  # a child exiting after SIGINT / after its work is done
 
 CAN_EFF_FLAG = 0x80000000
-CAN_RTR_FLAG = 0x40000000
 CAN_ERR_FLAG = 0x20000000
 CAN_EFF_MASK = 0x1FFFFFFF
 CAN_ERR_MASK = 0x1FFFFFFF
@@ -244,6 +243,10 @@ class RecordProbe:
     def result(self) -> bool:
         """True if ``hman run --record PATH`` exists."""
         return "--record" in self._help()
+
+    def no_record_args(self) -> list[str]:
+        """``--no-record`` if it exists (the default would record under recordings/)."""
+        return ["--no-record"] if "--no-record" in self._help() else []
 
     def progress_args(self, every_s: float) -> list[str]:
         """``--progress S`` if it exists: robot time vs wall time in the output of a slow run."""
