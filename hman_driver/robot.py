@@ -72,7 +72,7 @@ class Command:
 class BusStats:
     frames_rx: int = 0
     frames_tx: int = 0
-    unknown_id: int = 0  # frames with ids the stack does not use (ignored)
+    unknown_id: int = 0  # frames the stack does not use: other ids, remote, 29-bit (ignored)
     bad_length: dict[int, int] = field(default_factory=dict)  # CAN id → count
     error_frames: int = 0
     missed_drive_cycles: int = 0
@@ -306,7 +306,9 @@ class HMan:
             stats.error_frames += 1
             self.events.append((now, "error_frame", f"CAN error frame data={bytes(msg.data).hex()}"))
             return
-        entry = self._dispatch.get(msg.arbitration_id)
+        # Remote and 29-bit frames are never ours, whatever their id's low bits: socketcan's
+        # kernel filters drop them (transport.exact_filters), other backends may not.
+        entry = None if msg.is_remote_frame or msg.is_extended_id else self._dispatch.get(msg.arbitration_id)
         if entry is None:
             stats.unknown_id += 1
             return
@@ -423,11 +425,25 @@ class HMan:
         )
         return Command(un, ut)
 
-    def resume_supervision(self) -> None:
-        """Call when the bus was not read for a while (e.g. between set-up and a trial): the
-        heartbeat timeout counts from now, not from the last heartbeat that happened to be read."""
+    def resume_supervision(self, max_frames: int = 100_000) -> int:
+        """Call when the bus was not read for a while (e.g. between set-up and a trial).
+
+        In the cyclic phase, first handles what queued up meanwhile (heartbeats at 100 frames/s
+        fill a socket's receive buffer within seconds; left there, the first cycle would read
+        that backlog and could lose its own frames to the overflow): EMCYs and error frames are
+        still reported, stale TPDOs are overwritten by the next cycle. Then the heartbeat
+        timeout counts from now, not from the last heartbeat that happened to be read.
+        Returns how many queued frames were handled (at most ``max_frames``: a flooded bus
+        must not hold the caller)."""
+        n = 0
+        if self._cyclic:
+            now = time.perf_counter()
+            while n < max_frames and (msg := self.bus.recv(timeout=0)) is not None:
+                self._handle(msg, now)
+                n += 1
         if hasattr(self, "heartbeat"):
             self.heartbeat.resume(time.perf_counter())
+        return n
 
     def lost_drives(self, now: float | None = None) -> list[int]:
         """Node ids whose heartbeat is overdue (checked by the loop every cycle)."""

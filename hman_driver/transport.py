@@ -16,6 +16,10 @@ import can
 from .config.schema import CanConfig, HManConfig
 
 CAN_SFF_MASK = 0x7FF
+# Linux <linux/can.h>: bit 30 of can_id marks a remote (RTR) frame. Putting it in the mask (with
+# can_id's bit clear) makes the kernel drop RTR frames of our ids too: the stack never asks for
+# or answers remote frames (CiA 301 discourages them), so one is foreign traffic.
+CAN_RTR_FLAG = 0x40000000
 
 # Interfaces where python-can accepts a bitrate argument at open. SocketCAN's bitrate is set
 # with `ip link set can0 type can bitrate 1000000`, outside the process.
@@ -32,8 +36,13 @@ _BITRATE_INTERFACES = {
 
 
 def exact_filters(ids: Iterable[int]) -> list[dict[str, Any]]:
-    """python-can filter list that passes exactly ``ids`` (11-bit, data frames)."""
-    return [{"can_id": i, "can_mask": CAN_SFF_MASK, "extended": False} for i in sorted(set(ids))]
+    """python-can filter list that passes exactly ``ids`` (11-bit, data frames).
+
+    ``extended: False`` makes python-can add CAN_EFF_FLAG to the mask (29-bit frames with the
+    same low bits are dropped); CAN_RTR_FLAG in the mask drops remote frames of those ids."""
+    return [
+        {"can_id": i, "can_mask": CAN_SFF_MASK | CAN_RTR_FLAG, "extended": False} for i in sorted(set(ids))
+    ]
 
 
 def open_bus(

@@ -222,11 +222,14 @@ class Trial:
                 u_acting.append(u_sent)
                 pxi, pth, xi = dekf.p_xi_diag, dekf.p_theta_diag, dekf.xi
                 w = st.wrench
+                # The cycle's work ends here; what follows is the record's bookkeeping.
+                compute = perf() - t_wake
+                timer.record(lateness, compute)
                 row = (
                     t,
                     wall0 + t_wake,
                     lateness,
-                    0.0,
+                    compute,
                     st.x_normal,
                     st.x_tangential,
                     st.v_normal,
@@ -265,9 +268,6 @@ class Trial:
                     float(st.drives_fresh and st.force_fresh),
                     origin,
                 )
-                compute = perf() - t_wake
-                timer.record(lateness, compute)
-                row = (*row[:3], compute, *row[4:])
                 append(row)
                 if on_cycle is not None:
                     on_cycle(row)

@@ -116,6 +116,9 @@ class Emulator:
         stats.frames_rx += 1
         if msg.is_error_frame or msg.is_remote_frame:
             return
+        if msg.is_extended_id:  # no emulated node uses 29-bit ids (0x080 extended is not SYNC)
+            stats.unknown_id += 1
+            return
         cid = msg.arbitration_id
         data = bytes(msg.data)
         try:

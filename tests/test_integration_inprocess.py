@@ -141,7 +141,7 @@ def test_master_filters_are_exactly_the_ids_it_uses() -> None:
     ids = master_receive_ids(CFG)
     assert {0x181, 0x182, 0x281, 0x282, 0x581, 0x582, 0x701, 0x702, 0x081, 0x082, 0x685, 0x686} <= set(ids)
     assert 0x080 not in ids and 0x201 not in ids  # its own SYNC and RPDOs are not received
-    assert all(f["can_mask"] == 0x7FF for f in exact_filters(ids))
+    assert all(f["can_mask"] == 0x7FF | 0x40000000 and not f["extended"] for f in exact_filters(ids))
 
 
 def test_no_emulator_gives_a_timeout_naming_the_node() -> None:
@@ -176,3 +176,52 @@ def test_shutdown_leaves_drives_without_torque(threaded) -> None:  # type: ignor
     assert all(d.state is not DriveState.OPERATION_ENABLED for d in emu.drives)
     assert all(d.torque_command_nm == 0.0 for d in emu.drives)
     robot.shutdown()  # idempotent
+
+
+def test_remote_and_extended_frames_with_stack_ids_are_not_taken_for_ours(threaded) -> None:  # type: ignore[no-untyped-def]
+    """A remote frame and 29-bit frames whose low 11 bits are a TPDO id or SYNC: the master
+    does not decode them as a TPDO (its state stays the drive's), the emulator does not step
+    on an extended 0x080."""
+    robot, emu, channel = threaded
+    robot.setup()
+    before = cycle(robot)
+    syncs, unknown_robot, unknown_emu = emu.stats.syncs, robot.stats.unknown_id, emu.stats.unknown_id
+    intruder = can.Bus(interface="virtual", channel=channel)
+    try:
+        garbage = b"\x7f" * 8  # a huge position, were it decoded as TPDO1
+        intruder.send(can.Message(arbitration_id=0x181, is_remote_frame=True, dlc=8, is_extended_id=False))
+        intruder.send(can.Message(arbitration_id=0x181, data=garbage, is_extended_id=True))
+        intruder.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=True))
+        after = cycle(robot)
+    finally:
+        intruder.shutdown()
+    assert after.drives_fresh and after.force_fresh
+    assert abs(after.x_normal - before.x_normal) < 1e-3
+    assert emu.stats.syncs == syncs + 1  # the master's SYNC only
+    assert emu.stats.unknown_id >= unknown_emu + 2  # both 29-bit frames
+    # python-can's software filter (virtual bus) drops 29-bit frames but passes remote ones
+    assert robot.stats.unknown_id == unknown_robot + 1
+
+
+def test_resume_supervision_handles_what_queued_while_idle(threaded) -> None:  # type: ignore[no-untyped-def]
+    """Frames queued while nobody read the bus in the cyclic phase (a burst of heartbeats and
+    one EMCY) are handled, not dropped, by resume_supervision: the EMCY is reported and the
+    next cycle is complete."""
+    robot, _emu, channel = threaded
+    robot.setup()
+    assert cycle(robot).drives_fresh
+    intruder = can.Bus(interface="virtual", channel=channel)
+    try:
+        for _ in range(500):
+            intruder.send(can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False))
+        intruder.send(
+            can.Message(arbitration_id=0x081, data=bytes.fromhex("1023010000000000"), is_extended_id=False)
+        )
+    finally:
+        intruder.shutdown()
+    emcy_before = sum(1 for _, kind, _ in robot.events if kind == "emcy")
+    handled = robot.resume_supervision()
+    assert handled >= 501
+    assert sum(1 for _, kind, _ in robot.events if kind == "emcy") == emcy_before + 1
+    st = cycle(robot)
+    assert st.drives_fresh and st.force_fresh

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import os
 import queue
-import shutil
 import signal
 import subprocess
 import sys
@@ -16,9 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
+from recorded import relaxed_config
 
-from hman_driver.config import config_dir, default_config_path
 from realtime.cli import main
 from realtime.recorder.handoff import BATCH_CYCLES
 from realtime.replay import replay
@@ -27,18 +25,6 @@ from recognition.recording import MAGIC, RecordingError, load
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LOSS_S = 0.25  # the issue's bound: data lost on a SIGKILL
 pytestmark = pytest.mark.slow
-
-
-def relaxed_config(folder: Path) -> Path:
-    """The stack config with a 2 s heartbeat timeout: a loaded 2-CPU test machine can keep a
-    flat-out loop off the bus for 100 ms, which is not what these tests are about."""
-    data = yaml.safe_load(default_config_path().read_text(encoding="utf-8"))
-    data["drives"]["heartbeat_timeout_s"] = 2.0
-    folder.mkdir(parents=True, exist_ok=True)
-    shutil.copy(config_dir() / data["drives"]["eds_file"], folder / data["drives"]["eds_file"])
-    out = folder / "hman.yaml"
-    out.write_text(yaml.safe_dump(data), encoding="utf-8")
-    return out
 
 
 class Run:

@@ -6,16 +6,14 @@ from __future__ import annotations
 
 import io
 import os
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-import yaml
 from mcap.reader import make_reader
 from mcap.writer import Writer
+from recorded import record_tap
 
-from hman_driver.config import config_dir, default_config_path
 from realtime.cli import main
 from recognition.recording import RecordingError, load, recover
 
@@ -25,26 +23,7 @@ HINT = "hman recover"
 @pytest.fixture(scope="module")
 def good(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real recording (flat-out tap on the built-in emulator, through `hman run`)."""
-    tmp = tmp_path_factory.mktemp("good")
-    data = yaml.safe_load(default_config_path().read_text(encoding="utf-8"))
-    data["drives"]["heartbeat_timeout_s"] = 2.0  # a loaded test machine; not what is tested here
-    shutil.copy(config_dir() / data["drives"]["eds_file"], tmp / data["drives"]["eds_file"])
-    (tmp / "hman.yaml").write_text(yaml.safe_dump(data), encoding="utf-8")
-    path = tmp / "good.mcap"
-    run = [
-        "run",
-        "--object",
-        "steel",
-        "--actions",
-        "tap",
-        "--pace",
-        "flat-out",
-        "--config",
-        str(tmp / "hman.yaml"),
-    ]
-    code = main([*run, "--record", str(path)])
-    assert code == 0
-    return path
+    return record_tap(tmp_path_factory.mktemp("good"), "steel")
 
 
 def _truncated(good: Path, tmp: Path) -> Path:

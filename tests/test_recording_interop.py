@@ -10,11 +10,9 @@ import subprocess
 from pathlib import Path
 
 import pytest
-import yaml
 from mcap.reader import make_reader
+from recorded import record_tap
 
-from hman_driver.config import config_dir, default_config_path
-from realtime.cli import main
 from recognition.recording import TOPICS, load
 
 TS = Path(__file__).resolve().parent / "mcap_ts"
@@ -22,25 +20,7 @@ TS = Path(__file__).resolve().parent / "mcap_ts"
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    tmp = tmp_path_factory.mktemp("interop")
-    data = yaml.safe_load(default_config_path().read_text(encoding="utf-8"))
-    data["drives"]["heartbeat_timeout_s"] = 2.0  # a loaded test machine; not what is tested here
-    shutil.copy(config_dir() / data["drives"]["eds_file"], tmp / data["drives"]["eds_file"])
-    (tmp / "hman.yaml").write_text(yaml.safe_dump(data), encoding="utf-8")
-    path = tmp / "interop.mcap"
-    run = [
-        "run",
-        "--object",
-        "sponge",
-        "--actions",
-        "tap",
-        "--pace",
-        "flat-out",
-        "--config",
-        str(tmp / "hman.yaml"),
-    ]
-    assert main([*run, "--record", str(path)]) == 0
-    return path
+    return record_tap(tmp_path_factory.mktemp("interop"), "sponge")
 
 
 def test_python_mcap_indexed_reader(recording: Path) -> None:

@@ -8,15 +8,14 @@ import argparse
 import json
 import math
 import os
-import shutil
 import signal
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from mcap.reader import make_reader
+from recorded import HEARTBEAT, relaxed_config
 
 from hman_driver.config import config_dir, default_config_path, load_config
 from realtime.cli import main
@@ -27,23 +26,8 @@ from realtime.replay import replay
 from realtime.trial import Trial, TrialResult
 from recognition.recording import CYCLE_TOPICS, RESOLVED_CONFIG, Recording, load
 
-# Flat-out trials on a loaded 2-CPU test machine can go 100 ms without reading the bus; the
-# wall-clock heartbeat timeout (0.1 s) would then stop them. These tests are about recording,
-# so they allow the drives 2 s of silence.
-HEARTBEAT = {"drives": {"heartbeat_timeout_s": 2.0}}
 OVERRIDES = {"actions": {"indentation": {"duration_s": 1.0}}, **HEARTBEAT}
 ACTIONS = ["tap", "indentation"]
-
-
-def relaxed_config(folder: Path) -> Path:
-    """config/hman.yaml with the heartbeat timeout of HEARTBEAT, for ``hman run --config``."""
-    data = yaml.safe_load(default_config_path().read_text(encoding="utf-8"))
-    data["drives"]["heartbeat_timeout_s"] = HEARTBEAT["drives"]["heartbeat_timeout_s"]
-    folder.mkdir(parents=True, exist_ok=True)
-    shutil.copy(config_dir() / data["drives"]["eds_file"], folder / data["drives"]["eds_file"])
-    out = folder / "hman.yaml"
-    out.write_text(yaml.safe_dump(data), encoding="utf-8")
-    return out
 
 
 class Run:

@@ -206,7 +206,7 @@ TIMING = Topic(
     "Per-cycle timing of the loop.",
     (
         _f("lateness", "lateness", "s", "how late the cycle started after its deadline"),
-        _f("compute", "compute", "s", "wake-up to end of the cycle's work"),
+        _f("compute", "compute", "s", "wake-up to the command sent and the estimates updated"),
         _f("complete", "fresh", "", "all of the cycle's frames (drives and force) arrived", "boolean"),
         _f(
             "overrun",

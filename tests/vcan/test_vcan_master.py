@@ -31,6 +31,7 @@ from vcan_stack import (
     CAN_ERR_FLAG,
     CAN_ERR_MASK,
     CAN_FRAME,
+    CAN_RTR_FLAG,
     START_BOUND,
     STOP_BOUND,
     Child,
@@ -203,13 +204,13 @@ def _stats(robot: Any) -> str:
 
 def test_hman_kernel_filters_are_exactly_the_ids_it_uses(robot: Any) -> None:
     """Read back from the kernel: CAN_RAW_FILTER on HMan's socket holds one exact 11-bit
-    filter per id of transport.master_receive_ids, and CAN_RAW_ERR_FILTER asks for every
+    filter per id of transport.master_receive_ids (remote and 29-bit frames excluded), and CAN_RAW_ERR_FILTER asks for every
     error class (python-can sets it unless ignore_rx_error_frames=True)."""
     from hman_driver.transport import master_receive_ids
 
     want = master_receive_ids(robot.cfg)
     got = kernel_filters(robot.bus.socket)
-    assert sorted(got) == sorted((i, 0x7FF | CAN_EFF_FLAG) for i in want)
+    assert sorted(got) == sorted((i, 0x7FF | CAN_RTR_FLAG | CAN_EFF_FLAG) for i in want)
     assert kernel_error_mask(robot.bus.socket) == CAN_ERR_MASK
 
 
@@ -224,7 +225,7 @@ rng = random.Random(seed)
 sync = [{"can_id": int(sync_id, 16), "can_mask": 0x7FF, "extended": False}]
 with can.Bus(interface="socketcan", channel=channel, can_filters=sync) as bus:
     print("READY", flush=True)
-    sent = 0
+    sent = remote = 0
     while sent < total:  # a burst after each SYNC: foreign frames amid every cycle's traffic
         if bus.recv(float(timeout)) is None:
             print("TIMEOUT", sent, flush=True)
@@ -237,7 +238,11 @@ with can.Bus(interface="socketcan", channel=channel, can_filters=sync) as bus:
             data = token + sent.to_bytes(2, "little") + rng.randbytes(rng.randrange(3))
             bus.send(can.Message(arbitration_id=arb, is_extended_id=ext, data=data))
             sent += 1
+        # and a remote (RTR) frame with an id the stack does receive: no data, so untagged
+        bus.send(can.Message(arbitration_id=rng.choice(low), is_remote_frame=True, dlc=rng.randrange(9)))
+        remote += 1
     bus.send(can.Message(arbitration_id=std[0], is_extended_id=False, data=token + b"\xff\xff"))
+    print("REMOTE", remote, flush=True)
     print("DONE", sent, flush=True)
 """
 
@@ -258,6 +263,7 @@ class RawCounter(threading.Thread):
         super().__init__(name="raw-counter", daemon=True)
         self.sock, self.token = sock, token
         self.indices: Counter[int] = Counter()
+        self.remote: Counter[int] = Counter()  # remote frames by 11-bit id
         self.ids: set[tuple[int, bool]] = set()
         self.done = threading.Event()
 
@@ -266,6 +272,9 @@ class RawCounter(threading.Thread):
 
         while select.select([self.sock], [], [], BOUND)[0]:
             can_id, _dlc, data = CAN_FRAME.unpack(self.sock.recv(CAN_FRAME.size))
+            if can_id & CAN_RTR_FLAG and not can_id & CAN_EFF_FLAG:
+                self.remote[can_id & 0x7FF] += 1  # only the flood child sends remote frames
+                continue
             if data[:4] != self.token or can_id & CAN_ERR_FLAG:
                 continue
             index = int.from_bytes(data[4:6], "little")
@@ -279,9 +288,10 @@ class RawCounter(threading.Thread):
 
 def test_foreign_ids_flood_never_reaches_hman(robot: Any, sim: Sim) -> None:
     """Thousands of frames with random foreign ids from another process, interleaved with
-    the cycles: HMan's socket never delivers one (stats.unknown_id stays 0, every frame its
-    frame_hook sees has a stack id) and its cycles stay complete, while an unfiltered raw
-    socket counts every one of them."""
+    the cycles, plus remote (RTR) frames with ids the stack receives: HMan's socket never
+    delivers one (stats.unknown_id, which counts remote and 29-bit frames too, stays 0; every
+    frame its frame_hook sees has a stack id) and its cycles stay complete, while an
+    unfiltered raw socket counts every one of them."""
     from hman_driver.transport import master_receive_ids
 
     total, burst = 2000, 20
@@ -331,6 +341,8 @@ def test_foreign_ids_flood_never_reaches_hman(robot: Any, sim: Sim) -> None:
     assert f"DONE {total}" in flood.lines
     assert sorted(counter.indices) == list(range(total)) and set(counter.indices.values()) == {1}
     assert any(ext for _, ext in counter.ids) and any(not ext for _, ext in counter.ids)
+    remote = next(int(line.split()[1]) for line in flood.lines if line.startswith("REMOTE"))
+    assert remote > 0 and sum(counter.remote.values()) == remote and set(counter.remote) <= set(low)
     assert robot.stats.unknown_id == before_unknown == 0
     assert dict(robot.stats.bad_length) == before_bad
     assert set(seen) <= set(master_receive_ids(robot.cfg)), sorted(map(hex, set(seen)))

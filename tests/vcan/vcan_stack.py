@@ -39,6 +39,7 @@ RUN_BOUND = 600.0  # a whole shortened trial, start-up included (the harness's V
 STOP_BOUND = 60.0  # a child exiting after SIGINT / after its work is done
 
 CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
 CAN_ERR_FLAG = 0x20000000
 CAN_EFF_MASK = 0x1FFFFFFF
 CAN_ERR_MASK = 0x1FFFFFFF
