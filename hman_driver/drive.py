@@ -301,8 +301,8 @@ class Cia402Drive:
                 continue
             cw = PATH_TO_ENABLED[state]
             if state is DriveState.FAULT:
-                self._write_controlword(0)  # fault reset needs a rising edge of bit 7
-            self._write_controlword(cw)
+                self.write_controlword(0)  # fault reset needs a rising edge of bit 7
+            self.write_controlword(cw)
             expected = next_state(state, cw)
             state = self._await_state(expected, target, from_state=state)
 
@@ -311,7 +311,7 @@ class Cia402Drive:
         state = self.state
         if state in (DriveState.SWITCH_ON_DISABLED, DriveState.NOT_READY_TO_SWITCH_ON, *_FAULTY):
             return state
-        self._write_controlword(Command.DISABLE_VOLTAGE)
+        self.write_controlword(Command.DISABLE_VOLTAGE)
         return self._await_state(DriveState.SWITCH_ON_DISABLED, DriveState.SWITCH_ON_DISABLED, state)
 
     def quick_stop(self) -> DriveState:
@@ -324,7 +324,7 @@ class Cia402Drive:
             DriveState.READY_TO_SWITCH_ON,
         ):
             return state
-        self._write_controlword(Command.QUICK_STOP)
+        self.write_controlword(Command.QUICK_STOP)
         stopped = (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED)
         return self._await(lambda s: s in stopped, "QUICK STOP ACTIVE or SWITCH ON DISABLED", None)
 
@@ -335,13 +335,14 @@ class Cia402Drive:
             state = self._await(lambda s: s is DriveState.FAULT, "FAULT (end of fault reaction)", None)
         if state is not DriveState.FAULT:
             return state
-        self._write_controlword(0)
-        self._write_controlword(Command.FAULT_RESET)
+        self.write_controlword(0)
+        self.write_controlword(Command.FAULT_RESET)
         return self._await_state(
             DriveState.SWITCH_ON_DISABLED, DriveState.SWITCH_ON_DISABLED, DriveState.FAULT
         )
 
-    def _write_controlword(self, cw: int) -> None:
+    def write_controlword(self, cw: int) -> None:
+        """Controlword (0x6040) by SDO, confirmed by the drive; no state check."""
         self._write(0x6040, 0, int(cw))
 
     def _await_state(self, expected: DriveState, target: DriveState, from_state: DriveState) -> DriveState:

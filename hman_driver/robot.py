@@ -114,6 +114,7 @@ class HMan:
         self.drives: list = []
         self._cyclic = False
         self._shut = False
+        self._maybe_enabled = False  # set-up began enabling drives (shutdown must disable them)
         self.cycle = 0
         self.period = self.cfg.period_s
         self._q_offset = [0.0, 0.0]
@@ -183,6 +184,8 @@ class HMan:
         for drive in self.drives:
             drive.start()
         if enable:
+            # From here a failure may leave a drive enabled: shutdown() must stop it by SDO.
+            self._maybe_enabled = True
             for drive in self.drives:
                 drive.enable()
             self._controlword = [int(Cw.ENABLE_OPERATION)] * len(self.node_ids)
@@ -469,7 +472,7 @@ class HMan:
                 )
                 return
         if self.drives:
-            self.drives[d].sdo_write_controlword(word)
+            self.drives[d].write_controlword(word)
 
     # ------------------------------------------------------------------ shutdown
     def shutdown(self) -> None:
@@ -497,6 +500,12 @@ class HMan:
                         lambda d=d: self.send_controlword(d, int(Cw.DISABLE_VOLTAGE)),
                     )
                 )
+        elif self._maybe_enabled:
+            # Set-up failed part-way through enabling (e.g. one drive faulted): the others may be
+            # OPERATION ENABLED. The notifier still runs, so confirmed SDO writes work.
+            for d, drive in enumerate(self.drives):
+                steps.append((f"quick stop node {self.node_ids[d]} (SDO)", drive.quick_stop))
+                steps.append((f"disable voltage node {self.node_ids[d]} (SDO)", drive.disable))
         for n in self.node_ids:
             steps.append(
                 (

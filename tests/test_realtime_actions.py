@@ -222,3 +222,29 @@ def test_tap_timeout_does_not_cut_a_long_impact() -> None:
         if s.step().done:
             break
     assert s.phases()[-1] == "retract" and s.log[-1][2].done
+
+
+# ------------------------------------------------------------------------- trajectory
+
+
+def test_trajectory_turning_stays_on_its_stretch_and_is_continuous() -> None:
+    from hman_driver.config.schema import ScenarioTrajectory
+    from realtime.actions.trajectory import Trajectory
+
+    v, turn = 0.01, 0.05
+    plain = Trajectory(ScenarioTrajectory(tangential_speed_m_per_s=v), 60.0)
+    back_forth = Trajectory(ScenarioTrajectory(tangential_speed_m_per_s=v), 60.0, turn_after_m=turn)
+    taus = [k * DT for k in range(60_000)]
+    ref = [back_forth.reference(t) for t in taus]
+    rt = [r[2] for r in ref]
+    assert min(rt) >= 0.0 and max(rt) == pytest.approx(turn, abs=v * DT)
+    assert max(abs(b - a) for a, b in itertools.pairwise(rt)) <= v * DT * (1 + 1e-9)  # no jumps
+    # speed ±v, and the position integrates it (forward on the way out, back on the way home)
+    assert {round(r[3] / v) for r in ref} == {1, -1}
+    assert all(r[3] > 0 for r, t in zip(ref, taus, strict=True) if math.fmod(t, 10.0) < 4.99)
+    assert all(r[3] < 0 for r, t in zip(ref, taus, strict=True) if 5.01 < math.fmod(t, 10.0) < 9.99)
+    # before the first turn, and in the normal direction always, it is the paper's trajectory
+    assert ref[3000] == plain.reference(taus[3000])
+    assert all(r[0] == plain.reference(t)[0] for r, t in zip(ref[::997], taus[::997], strict=True))
+    with pytest.raises(ValueError, match="turn_after_m"):
+        Trajectory(ScenarioTrajectory(), 1.0, turn_after_m=0.0)

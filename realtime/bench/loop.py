@@ -58,7 +58,8 @@ def stack_loop(duration_s: float, scenario: str = "paper_stiff", record: Path | 
             trial = Trial(
                 robot,
                 cfg,
-                [Trajectory(sc.trajectory, duration_s)],
+                # back and forth over 0.2 m: the paper's r∥ = v t leaves the workspace after 50 s
+                [Trajectory(sc.trajectory, duration_s, turn_after_m=0.2)],
                 pace="realtime",
                 search_surface=False,
                 on_cycle=rec.on_cycle if rec else None,
