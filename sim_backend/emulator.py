@@ -48,6 +48,10 @@ class Emulator:
     ``trial`` picks the trial-to-trial variation of the object's properties.
     """
 
+    #: Wall-clock seconds between the thread's checks for what is due by time (heartbeats);
+    #: also its longest wait for a frame, so ``stop()`` is noticed within it.
+    POLL_S = 0.005
+
     def __init__(
         self,
         bus: can.BusABC,
@@ -180,13 +184,29 @@ class Emulator:
 
     # ------------------------------------------------------------------ thread
     def _run(self) -> None:
+        """The thread: every frame in arrival order; between frames, what is due by time.
+
+        Heartbeats (every 20 ms) are checked at most every ``POLL_S`` of wall time, not after
+        every frame: at ~10 frames a lockstep cycle that check was a good part of the thread's
+        work under the vcan tests' TCG VM. A drive-side transition (fault reaction, quick stop)
+        that a frame started still completes before the next frame is handled, as before.
+        """
         recv = self.bus.recv
+        handle = self.handle
+        drives = self.drives
+        stop = self._stop
+        clock = time.monotonic
+        poll_s = self.POLL_S
         self._started.set()
-        while not self._stop.is_set():
-            msg = recv(0.005)
+        next_poll = 0.0
+        while not stop.is_set():
+            now = clock()
+            if now >= next_poll or any(d._auto_pending for d in drives):
+                self.poll(now)
+                next_poll = now + poll_s
+            msg = recv(next_poll - now)
             if msg is not None:
-                self.handle(msg)
-            self.poll()
+                handle(msg)
 
     def boot(self) -> None:
         """Power the nodes up (boot-up messages); ``start()`` does this before its thread runs."""

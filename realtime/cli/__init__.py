@@ -3,35 +3,69 @@
 This is the one place where the loop side meets the emulator: when no ``--interface`` is given,
 commands start :class:`sim_backend.Emulator` on an in-process virtual bus (imported lazily, so
 running on the robot never loads the emulator).
+
+Each command lives in its own module, imported only when that command runs (or for ``hman
+--help`` and unknown commands, which need them all): ``hman sim`` does not pay for the imports
+of ``hman campaign`` or ``hman bench`` (seconds each under the vcan tests' TCG VM).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import sys
+from collections.abc import Sequence
 
 from hman_driver.config import ConfigError
 
-from . import bench_cmd, campaign_cmd, check_cmd, recognise_cmd, record_cmd, run_cmd, sim_cmd
+#: command → (module of this package, its function that adds the command's parser), in the
+#: order of ``hman --help``. ``record_cmd.add_parsers`` adds inspect, replay and recover.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "check": ("check_cmd", "add_parser"),
+    "sim": ("sim_cmd", "add_parser"),
+    "run": ("run_cmd", "add_parser"),
+    "bench": ("bench_cmd", "add_parser"),
+    "inspect": ("record_cmd", "add_parsers"),
+    "replay": ("record_cmd", "add_parsers"),
+    "recover": ("record_cmd", "add_parsers"),
+    "campaign": ("campaign_cmd", "add_parser"),
+    "recognise": ("recognise_cmd", "add_parser"),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_of(argv: Sequence[str]) -> str | None:
+    """The command named on the command line, if it is one of :data:`COMMANDS` (the only
+    top-level options, ``-v``/``--verbose``/``-h``, take no value, so it is the first word
+    that is not an option)."""
+    for arg in argv:
+        if arg == "--":
+            return None
+        if not arg.startswith("-"):
+            return arg if arg in COMMANDS else None
+    return None
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``hman`` parser: with ``command``, only that command's sub-parser (and only its
+    module imported); without, all of them."""
     p = argparse.ArgumentParser(prog="hman", description="HMan haptic-exploration stack")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    check_cmd.add_parser(sub)
-    sim_cmd.add_parser(sub)
-    run_cmd.add_parser(sub)
-    bench_cmd.add_parser(sub)
-    record_cmd.add_parsers(sub)  # inspect, replay, recover
-    campaign_cmd.add_parser(sub)
-    recognise_cmd.add_parser(sub)
+    wanted = [COMMANDS[command]] if command in COMMANDS else list(COMMANDS.values())
+    done: set[tuple[str, str]] = set()
+    for entry in wanted:
+        if entry in done:
+            continue
+        done.add(entry)
+        module, adder = entry
+        getattr(importlib.import_module(f"{__name__}.{module}"), adder)(sub)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser(command_of(argv)).parse_args(argv)
     logging.basicConfig(
         level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",

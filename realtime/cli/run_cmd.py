@@ -10,22 +10,17 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from hman_driver.config import HManConfig
 
 from ..actions import ACTION_NAMES
-from ..recorder import (
-    Recorder,
-    RecorderError,
-    RecorderReport,
-    config_attachments,
-    default_path,
-    recorder_priority,
-    trial_metadata,
-)
 from ..trial import Trial, TrialResult
 from .common import Target, add_bus_args, load, target
+
+if TYPE_CHECKING:
+    # The recorder (and the recording format under it) is imported when a run records.
+    from ..recorder import Recorder, RecorderReport
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -87,6 +82,8 @@ def recording_path(args: argparse.Namespace) -> Path | None:
         return None
     if args.record:
         return Path(args.record)
+    from ..recorder import default_path
+
     path = default_path(args.object)
     k = 1
     while path.exists():  # two runs within a second
@@ -99,6 +96,8 @@ def make_recorder(
     args: argparse.Namespace, cfg: HManConfig, tgt: Target, actions: list[str], path: Path
 ) -> Recorder:
     """The recorder for this run, started (its process spawns while the robot is set up)."""
+    from ..recorder import Recorder, config_attachments, recorder_priority, trial_metadata
+
     emulated = tgt.emulator is not None
     seed = args.seed if args.seed is not None else (cfg.plant.seed if emulated else None)
     meta = trial_metadata(
@@ -210,6 +209,8 @@ def run_trial(
                     on_cycle = with_progress(on_cycle, args.progress)
                 trial = Trial(robot, cfg, actions, pace=args.pace, status=status, on_cycle=on_cycle)
                 if recorder is not None:
+                    from ..recorder import RecorderError
+
                     try:
                         recorder.begin(robot, trial)
                     except RecorderError as exc:
@@ -233,7 +234,10 @@ def run(args: argparse.Namespace) -> int:
         print("hman run: --pace flat-out is for the emulator; the robot runs in real time", file=sys.stderr)
         return 2
     try:
-        done = run_trial(args, cfg, actions, status=sys.stdout, say=lambda line: print(line, flush=True))
+        # The live status line (rewritten in place with \r) is for a terminal; piped into a
+        # log or a test it is noise, and I/O on the loop (--progress is the scripts' option).
+        status = sys.stdout if sys.stdout.isatty() else None
+        done = run_trial(args, cfg, actions, status=status, say=lambda line: print(line, flush=True))
     except RunError as exc:
         print(f"hman run: {exc}", file=sys.stderr)
         return 1

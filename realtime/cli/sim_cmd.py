@@ -4,9 +4,16 @@ from __future__ import annotations
 
 import argparse
 import signal
+import socket
+import struct
 import threading
+from typing import Any
 
 from .common import add_config_args, load
+
+# struct can_frame of <linux/can.h>, as python-can's socketcan backend packs it.
+_CAN_FRAME_HEADER = struct.Struct("=IBB1xB")
+_CAN_EFF_FLAG = 0x80000000
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -26,12 +33,52 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def direct_send(bus: Any) -> None:
+    """On a socketcan bus, write classic data frames straight to its socket.
+
+    The emulator sends ~6 frames a lockstep cycle, and python-can's ``SocketcanBus.send``
+    spends most of its time in Python around the one ``send`` system call (two log calls and
+    a logger lookup, a ``select`` for writability, a frame builder generic over CAN FD): a
+    third of the emulator's work under the vcan tests' TCG VM. This writes the same bytes
+    (python-can's ``build_can_frame`` for a classic frame) with the same errors; CAN FD,
+    remote and error frames still go through python-can. Other interfaces are left alone.
+    """
+    import can
+    from can.interfaces.socketcan import SocketcanBus
+
+    if not isinstance(bus, SocketcanBus) or bus.channel == "":
+        return  # (channel "": bound to every interface; python-can addresses each frame)
+    sock = bus.socket
+    generic = bus.send
+    pack = _CAN_FRAME_HEADER.pack
+
+    def send(msg: can.Message, timeout: float | None = None) -> None:
+        data = msg.data
+        if msg.is_fd or msg.is_remote_frame or msg.is_error_frame or len(data) > 8:
+            generic(msg, timeout)
+            return
+        can_id = msg.arbitration_id | _CAN_EFF_FLAG if msg.is_extended_id else msg.arbitration_id
+        frame = pack(can_id, len(data), 0, msg.dlc) + bytes(data).ljust(8, b"\0")
+        try:
+            # Non-blocking, as python-can's (a select, then send): a full queue is an error.
+            sock.send(frame, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            if not timeout:
+                raise can.CanOperationError("Transmit buffer full") from None
+            generic(msg, timeout)  # python-can waits up to `timeout` for room
+        except OSError as error:
+            raise can.CanOperationError(f"Failed to transmit: {error.strerror}", error.errno) from error
+
+    bus.send = send
+
+
 def run(args: argparse.Namespace) -> int:
     from hman_driver.transport import open_bus
     from sim_backend import Emulator
 
     cfg = load(args)
     bus = open_bus(cfg.can, None, interface=args.interface, channel=args.channel)
+    direct_send(bus)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -3,7 +3,7 @@
 # config/hman.yaml (lists replaced, not merged), makes drives.eds_file absolute and writes the
 # result into the test's tmp_path; `hman sim`, `hman run` and in-test HMan objects all use it.
 #
-# Only wall-clock bounds are raised: inside the QEMU VM (TCG) Python runs 10-40x slower than
+# Besides the surface distance (plant, at the end), only wall-clock bounds are raised: inside the QEMU VM (TCG) Python runs 10-40x slower than
 # on the host, and a busy CI machine slower still. Lockstep keeps every number of a trial
 # independent of that speed; these are the places where wall-clock time still matters.
 drives:
@@ -17,6 +17,8 @@ drives:
 force_sensor:
   bias_timeout_s: 5.0         # first samples after the bias command
 plant:
-  # The finger starts 12 mm (not 30 mm) from the surface: surface search at 10 mm/s then takes
-  # ~1.5 s of robot time instead of ~3.3 s, about 20 s less VM time per trial.
-  surface_distance_m: 0.012
+  # The finger starts 4 mm (not 30 mm) from the surface: the surface search then takes ~1.1 s
+  # of robot time instead of ~3.65 s (~2500 cycles, tens of seconds of VM time, less a trial).
+  # The tap, the indentation and the sliding start from the surface found, so they do not
+  # change; the estimates of the trial do not either (test_vcan_stack.py, SEED).
+  surface_distance_m: 0.004

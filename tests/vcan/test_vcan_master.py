@@ -239,7 +239,8 @@ with can.Bus(interface="socketcan", channel=channel, can_filters=sync) as bus:
             bus.send(can.Message(arbitration_id=arb, is_extended_id=ext, data=data))
             sent += 1
         # and a remote (RTR) frame with an id the stack does receive: no data, so untagged
-        bus.send(can.Message(arbitration_id=rng.choice(low), is_remote_frame=True, dlc=rng.randrange(9)))
+        bus.send(can.Message(arbitration_id=rng.choice(low), is_extended_id=False, is_remote_frame=True,
+                                dlc=rng.randrange(9)))
         remote += 1
     bus.send(can.Message(arbitration_id=std[0], is_extended_id=False, data=token + b"\xff\xff"))
     print("REMOTE", remote, flush=True)

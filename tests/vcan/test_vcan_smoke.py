@@ -135,8 +135,12 @@ def test_guest_environment(tmp_path: Path) -> None:
     (tmp_path / "x").write_text("ok")
     assert os.environ.get("HOME", "").startswith("/")
     if os.environ.get("HMAN_VCAN_IN_VM") == "1":
-        # The checkout is a read-only 9p share in the guest: no .pyc writes, and the same venv.
-        assert os.environ.get("PYTHONDONTWRITEBYTECODE") == "1"
+        # The host's root under a tmpfs overlay: the checkout is writable in the guest (a .pyc
+        # one child writes serves the next; nothing reaches the host), and the same venv.
+        assert not sys.dont_write_bytecode
+        mark = Path(__file__).with_name(f".hman-vcan-{secrets.token_hex(4)}")
+        mark.write_text("ok")
+        mark.unlink()
         assert Path(sys.prefix, "pyvenv.cfg").is_file() or sys.prefix == sys.base_prefix
 
 

@@ -6,12 +6,12 @@
 * SIGKILL of ``hman sim`` mid-trial: ``hman run`` must notice the lost heartbeat, stop safely
   and close its recording, which must hold the force samples candump saw.
 
-The MCAP recording (``hman run --record``, when it exists) is checked on the SIGKILL test's
+The MCAP recording (``hman run --record``) is checked on the SIGKILL test's
 short run everywhere, and on the full trial natively only: recording that trial would multiply
 its VM time under TCG by 3-5 (docs/vcan-testing.md, "The stack tests").
 
 Both processes read a config generated per test (config/hman.yaml + tests/vcan/stack_config.yaml:
-wall-clock bounds raised for the TCG VM, surface 12 mm away). Lockstep makes every number of a
+wall-clock bounds raised for the TCG VM, surface 4 mm away). Lockstep makes every number of a
 trial independent of the VM's speed; nothing here measures or asserts wall-clock time.
 """
 
@@ -37,7 +37,6 @@ from vcan_stack import (
     Candump,
     Child,
     Frame,
-    RecordProbe,
     check_mcap,
     hman_argv,
     need_tool,
@@ -56,17 +55,20 @@ pytestmark = pytest.mark.vcan
 OBJECT = "sponge"
 #: The emulator's seed (object draw, plant and sensor noise). Lockstep makes the trial a pure
 #: function of config + seed, so this run's numbers are exactly those of
-#: `hman run --object sponge --seed 1 --pace flat-out --indentation-s 2 --sliding-s 1
+#: `hman run --object sponge --seed 1 --pace flat-out --indentation-s 1 --sliding-s 0.5
 #: --config <the generated file>` on the built-in emulator, where they can be studied. Seed 1:
-#: with seeds 0, 3 and 6 the DEKF's κ̂ and d̂ are still in a slow transient after 2 s of
-#: indentation (κ̂ -35..+19 %, d̂ up to 2x off at the time of writing; they settle by ~20 s),
+#: with seeds 0, 3 and 6 the DEKF's κ̂ and d̂ are still in a slow transient after 1-2 s of
+#: indentation (κ̂ -34..+29 %, d̂ up to 2-3x off at the time of writing; they settle by ~20 s),
 #: which is the estimator's business, not this test's; the other seeds of 0-7 land within
-#: 1 spread of the trial's own truth on every feature.
+#: 14 % of the objects.yaml means on every feature (seed 1: 7 %; tolerance below: 24 %).
 SEED = 1
-#: Robot time (lockstep: the VM's speed does not change the numbers). With the surface 12 mm
-#: away the whole trial is ~7.7 s of robot time: ~7700 cycles, each ~10 ms of VM time (TCG).
-INDENTATION_S = 2.0
-SLIDING_S = 1.0
+#: Robot time (lockstep: the VM's speed does not change the numbers). With the surface 4 mm
+#: away the whole trial is ~5.5 s of robot time (search 1.1 s, tap 1.0 s, indentation 1.0 + 1.0 s
+#: of approach, sliding 0.5 + 0.9 s of set-up): ~5500 cycles, each 10-20 ms of VM time (TCG).
+#: Indentation 2 s / sliding 1 s (7700 cycles) gave the same pass/fail over seeds 0-7 and
+#: estimates within a few % of these.
+INDENTATION_S = 1.0
+SLIDING_S = 0.5
 PROBE_ID = 0x7F0  # candump readiness probes: no node of the stack uses it
 #: Estimate tolerance, relative to the objects.yaml mean, in units of the object's `spread`
 #: (relative std of the trial-to-trial draw, log-normal): 3 spreads cover 99.7 % of the trials
@@ -138,7 +140,7 @@ class TrialRun:
     capture: Path
     candump_rc: int
     probes: int
-    record: Path | None  # the MCAP file, when `hman run --record` exists
+    record: Path | None  # the MCAP file (natively; in the VM the trial runs --no-record)
     config: Path
 
 
@@ -155,23 +157,19 @@ def trial_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TrialRun]:
     try:
         with can.Bus(interface="socketcan", channel=CHANNEL) as bus:
             probes = dump.wait_ready(bus, secrets.token_bytes(4), PROBE_ID, START_BOUND)
-        probe = RecordProbe(work)  # in parallel with the sim's start-up
         sim = start_sim(work, cfg, CHANNEL, OBJECT, "--seed", str(SEED))
         children.append(sim)
         # Recording this trial costs 3-5x its VM time under TCG (the recorder process encodes
         # ~20 JSON messages a cycle; flat-out waits for it): in the VM the recording is checked
         # on the SIGKILL test's short run instead, natively here too.
-        record = work / "trial.mcap" if probe.result() and not in_vm() else None
+        record = None if in_vm() else work / "trial.mcap"
         args = [
             "run", "--interface", "socketcan", "--channel", CHANNEL, "--object", OBJECT,
             "--actions", "tap,indentation,sliding", "--pace", "flat-out",
             "--indentation-s", str(INDENTATION_S), "--sliding-s", str(SLIDING_S), "--config", str(cfg),
         ]  # fmt: skip
-        if record is not None:
-            args += ["--record", str(record)]
-        else:
-            args += probe.no_record_args()
-        args += probe.progress_args(30.0)
+        args += ["--record", str(record)] if record is not None else ["--no-record"]
+        args += ["--progress", "30"]  # robot time vs wall time in the output, for a slow run
         run = Child("run", hman_argv(*args), work)
         children.append(run)
         run_rc = run.finish(RUN_BOUND)
@@ -306,17 +304,14 @@ def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
     run: Child | None = None
     try:
         dump.wait_ready(vcan_bus(), secrets.token_bytes(4), PROBE_ID, START_BOUND)
-        probe = RecordProbe(tmp_path)
         sim = start_sim(tmp_path, cfg_path, CHANNEL, OBJECT)
-        record = tmp_path / "killed.mcap" if probe.result() else None
+        record = tmp_path / "killed.mcap"
         # Default durations: the trial lasts far longer than it takes to get to the kill.
         args = ["run", "--interface", "socketcan", "--channel", CHANNEL, "--object", OBJECT,
-                "--pace", "flat-out", "--config", str(cfg_path)]  # fmt: skip
-        if record is not None:
-            args += ["--record", str(record)]
+                "--pace", "flat-out", "--config", str(cfg_path), "--record", str(record)]  # fmt: skip
         run = Child("run", hman_argv(*args), tmp_path)
         # Mid-trial: set-up runs a handful of cycles (bias, zeroing); 100 SYNCs is inside the
-        # surface search, which alone takes ~1500 cycles.
+        # surface search, which alone takes ~1100 cycles.
         syncs = 0
         while syncs < 100:
             msg = watch.recv(timeout=START_BOUND)
@@ -352,14 +347,13 @@ def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
             assert controlwords[n][-2:] == [Cw.QUICK_STOP, Cw.DISABLE_VOLTAGE], (n, controlwords[n])
 
         assert dump.stop() == 0
-        if record is not None:
-            check_mcap(record)
-            frames, _ = parse_candump(dump.path)
-            std = [f for f in frames if not (f.extended or f.error or f.remote)]
-            fz = capture_fz(std, load_dbc(), cfg)
-            assert len(fz) >= 100 - 10, f"{len(fz)} force samples in the capture"  # 100 SYNCs
-            n = assert_recording_matches_capture(record, fz, cfg.force_sensor.counts_per_force)
-            assert n >= len(fz) - 10, f"{n} cycles recorded, {len(fz)} samples on the bus"
+        check_mcap(record)
+        frames, _ = parse_candump(dump.path)
+        std = [f for f in frames if not (f.extended or f.error or f.remote)]
+        fz = capture_fz(std, load_dbc(), cfg)
+        assert len(fz) >= 100 - 10, f"{len(fz)} force samples in the capture"  # 100 SYNCs
+        n = assert_recording_matches_capture(record, fz, cfg.force_sensor.counts_per_force)
+        assert n >= len(fz) - 10, f"{n} cycles recorded, {len(fz)} samples on the bus"
     finally:
         dump.stop()
         for child in (sim, run):

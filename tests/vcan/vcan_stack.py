@@ -17,7 +17,6 @@ import socket
 import struct
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -121,9 +120,12 @@ class Child:
         chunk = os.read(self.fd, 65536)
         if not chunk:
             self.eof = True
-        self.buf += chunk
-        *done, self.buf = self.buf.split(b"\n")
-        self.lines += [ln.decode(errors="replace") for ln in done]
+        elif b"\n" not in chunk:  # split only what is new: a long line must not cost O(n²)
+            self.buf += chunk
+        else:
+            *done, rest = (self.buf + chunk).split(b"\n")
+            self.buf = rest
+            self.lines += [ln.decode(errors="replace") for ln in done]
         return True
 
     def poll_output(self) -> None:
@@ -222,38 +224,6 @@ def sim_summary(sim: Child) -> dict[str, int]:
     pytest.fail(f"hman sim printed no summary:\n{sim.output()}")
 
 
-_run_help: dict[str, str] = {}
-
-
-class RecordProbe:
-    """Does ``hman run --help`` offer ``--record`` (and ``--progress``)? Asked once per
-    session, in the background: start it while something else starts up (under TCG each
-    interpreter takes seconds)."""
-
-    def __init__(self, workdir: Path) -> None:
-        self.child = None if _run_help else Child("run-help", hman_argv("run", "--help"), workdir)
-
-    def _help(self) -> str:
-        if self.child is not None:
-            rc = self.child.finish(START_BOUND)
-            assert rc == 0, self.child.output()
-            _run_help["text"] = self.child.stdout
-            self.child = None
-        return _run_help["text"]
-
-    def result(self) -> bool:
-        """True if ``hman run --record PATH`` exists."""
-        return "--record" in self._help()
-
-    def no_record_args(self) -> list[str]:
-        """``--no-record`` if it exists (the default would record under recordings/)."""
-        return ["--no-record"] if "--no-record" in self._help() else []
-
-    def progress_args(self, every_s: float) -> list[str]:
-        """``--progress S`` if it exists: robot time vs wall time in the output of a slow run."""
-        return ["--progress", str(every_s)] if "--progress" in self._help() else []
-
-
 # ------------------------------------------------------------------ hman run output
 ESTIMATE_LINE = re.compile(r"^\s+(?P<name>[a-z_]+)\s+(?P<value>[-+0-9.eE]+|nan|inf|-inf)\s*$")
 
@@ -315,50 +285,66 @@ def parse_candump(path: Path) -> tuple[list[Frame], list[str]]:
 
 
 class Candump:
-    """``candump -L <channel>`` in a child; a thread copies its stdout into ``path``.
+    """``candump -L <channel> | tee -p <path>``: the capture goes to ``path`` without passing
+    through Python (a Python reader woke up for every frame, ~10 a cycle, which under TCG
+    slowed the lockstep run it was watching).
 
     candump has no "ready" signal, so :meth:`wait_ready` sends probe frames (``probe_id``,
-    tagged with a token) until one comes back through the pipe: from then on candump is bound
-    and logs everything. candump flushes each line; SIGINT makes it exit cleanly.
+    tagged with a token) until tee's stdout, a pipe read only until then, shows a line: from
+    then on candump is bound and logs everything. That pipe is then closed; ``tee -p`` (GNU
+    coreutils: ignore a closed output pipe) keeps writing the file. candump flushes each line;
+    SIGINT makes it exit cleanly, and tee ends at the EOF.
     """
 
     def __init__(self, candump: str, channel: str, path: Path) -> None:
         self.path = path
-        self.proc = subprocess.Popen([candump, "-L", channel], stdout=subprocess.PIPE, bufsize=0)
-        self.first_line = threading.Event()
-        self.lines = 0
-        self._thread = threading.Thread(target=self._copy, name="candump-copy", daemon=True)
-        self._thread.start()
-
-    def _copy(self) -> None:
+        self.proc = subprocess.Popen([candump, "-L", channel], stdout=subprocess.PIPE)
         assert self.proc.stdout is not None
-        with open(self.path, "wb") as out:
-            while chunk := self.proc.stdout.read(65536):
-                out.write(chunk)
-                if b"\n" in chunk:
-                    self.first_line.set()
-                    self.lines += chunk.count(b"\n")
-        self.first_line.set()  # EOF: wake a waiter, which then sees the exit
+        try:
+            self.tee: subprocess.Popen[bytes] | None = subprocess.Popen(
+                ["tee", "-p", str(path)], stdin=self.proc.stdout, stdout=subprocess.PIPE
+            )
+        except BaseException:
+            self.proc.kill()
+            self.proc.wait()
+            raise
+        self.proc.stdout.close()  # tee holds the read end now
+        self.rc: int | None = None
 
     def wait_ready(self, bus: Any, token: bytes, probe_id: int, timeout: float) -> int:
         """Send probes until candump logs one; returns how many were sent."""
         import can
 
+        assert self.tee is not None and self.tee.stdout is not None
+        fd = self.tee.stdout.fileno()
         deadline = time.monotonic() + timeout
         sent = 0
-        while not self.first_line.is_set():
+        head = b""
+        while b"\n" not in head:
             if self.proc.poll() is not None or time.monotonic() > deadline:
                 pytest.fail(f"candump logged nothing within {timeout:.0f} s (rc {self.proc.poll()})")
-            bus.send(
-                can.Message(arbitration_id=probe_id, is_extended_id=False, data=token + bytes([sent % 256]))
-            )
-            sent += 1
-            self.first_line.wait(0.5)  # a bound on one probe's round trip, not a pause
+            if not head:
+                bus.send(
+                    can.Message(
+                        arbitration_id=probe_id, is_extended_id=False, data=token + bytes([sent % 256])
+                    )
+                )
+                sent += 1
+            # A bound on one probe's round trip, not a pause: returns as soon as tee writes.
+            if select.select([fd], [], [], 0.5)[0]:
+                chunk = os.read(fd, 4096)
+                if not chunk:
+                    pytest.fail(f"tee exited before candump logged anything (rc {self.tee.wait()})")
+                head += chunk
+        self.tee.stdout.close()  # from here on only the file
         if self.proc.poll() is not None:
             pytest.fail(f"candump exited (rc {self.proc.returncode})")
         return sent
 
     def stop(self) -> int:
+        """Stop candump (SIGINT), wait for it and for tee; candump's exit code."""
+        if self.rc is not None:
+            return self.rc
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
         try:
@@ -366,7 +352,15 @@ class Candump:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             rc = self.proc.wait()
-        self._thread.join(STOP_BOUND)
+        if self.tee is not None:
+            try:
+                self.tee.wait(timeout=STOP_BOUND)  # EOF from candump: the file is complete
+            except subprocess.TimeoutExpired:
+                self.tee.kill()
+                self.tee.wait()
+            if self.tee.stdout is not None and not self.tee.stdout.closed:
+                self.tee.stdout.close()
+        self.rc = rc
         return rc
 
 

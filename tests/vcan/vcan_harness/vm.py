@@ -188,7 +188,12 @@ HARNESS_ENV_PREFIX = "HMAN_VCAN_"  # control variables of this harness: never fo
 
 
 def guest_env(python: str) -> dict[str, str]:
-    """The environment the job runs with inside the guest (real absolute host paths)."""
+    """The environment the job runs with inside the guest (real absolute host paths).
+
+    Bytecode writing stays on (even if the host turns it off): the guest's root is a tmpfs
+    overlay, so the first interpreter that imports a module without a ``.pyc`` (the checkout's
+    own, on a host that never writes them) leaves one there for all later ones, which saves
+    each ``hman`` child ~1.5 s of compiling under TCG; nothing reaches the host."""
     env = {
         k: v
         for k, v in os.environ.items()
@@ -202,7 +207,6 @@ def guest_env(python: str) -> dict[str, str]:
             "PATH": f"{bindir}:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
             "HOME": home if home.startswith("/") else "/root",
             "TMPDIR": "/tmp",  # the overlay makes it writable; the host's TMPDIR may not exist
-            "PYTHONDONTWRITEBYTECODE": "1",  # the checkout is read-only (and 9p) in the guest
             "PYTHONUNBUFFERED": "1",
             "PYTHONPATH": ":".join(pythonpath),
             ENV_IN_VM: "1",
@@ -291,8 +295,9 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None) -> VmRun:
     run_dir = _new_run_dir()
     xfer = run_dir / "xfer"
     (xfer / "job.sh").write_text(job)
-    # 560 s: the stack tests (emulator + stack as processes, a recorded trial) need ~5 min of
-    # TCG; with set-up the vcan part stays under CI's 10 min (docs/vcan-testing.md).
+    # 560 s: all vcan tests (emulator + stack as processes, a trial) need ~3 min of TCG on an
+    # idle 2-core machine, up to twice that on a busy one; with set-up the vcan part stays
+    # under CI's 10 min (docs/vcan-testing.md).
     timeout = env_float(ENV_VM_TIMEOUT, 560)
     boot_timeout = min(env_float(ENV_BOOT_TIMEOUT, 180), timeout)
     cmd = qemu_command(vm_dir, xfer)
