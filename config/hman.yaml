@@ -16,6 +16,13 @@ drives:
   encoder_increments_per_rev: 40000   # 0x608F (10000-line encoder, quadrature)
   heartbeat_producer_ms: 20   # 0x1017
   heartbeat_timeout_s: 0.1
+  # The drives watch the master's heartbeat (0x700 + master_node_id, sent by the kernel's CAN
+  # broadcast manager on socketcan, so it stops when the process dies): after
+  # master_heartbeat_timeout_ms of silence they quick-stop (0x1016 consumer, 0x6007 option).
+  master_node_id: 0x7F
+  master_heartbeat_ms: 20
+  master_heartbeat_timeout_ms: 100
+  abort_connection: quick_stop   # fault | disable_voltage | quick_stop
   sdo_timeout_s: 0.5
   state_timeout_s: 1.0
   # PDO mapping written into both drives over SDO at start-up. The 1 kHz path carries only what

@@ -106,7 +106,10 @@ def cycle_budget(cfg: HManConfig) -> BusBudget:
         lines.append(BudgetLine("Net F/T short data (base+5, base+6)", 2, 8))
     else:
         lines.append(BudgetLine("Net F/T long data (base+1..4)", 4, 8))
-    lines.append(BudgetLine("heartbeats", n * period_ms / max(cfg.drives.heartbeat_producer_ms, 1), 1))
+    d = cfg.drives
+    lines.append(BudgetLine("drive heartbeats", n * period_ms / max(d.heartbeat_producer_ms, 1), 1))
+    if d.master_heartbeat_ms > 0:
+        lines.append(BudgetLine("master heartbeat", period_ms / d.master_heartbeat_ms, 1))
     return BusBudget(cfg.loop.rate_hz, cfg.can.bitrate_bit_per_s, tuple(lines))
 
 

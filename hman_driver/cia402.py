@@ -167,6 +167,10 @@ PATH_TO_ENABLED: dict[DriveState, int] = {
     DriveState.QUICK_STOP_ACTIVE: Command.DISABLE_VOLTAGE,
 }
 
+# Abort connection option code (0x6007): what the drive does on a communication error such as
+# the master's heartbeat timing out (0 none, 1 fault signal, 2 disable voltage, 3 quick stop).
+ABORT_CONNECTION_CODES = {"fault": 1, "disable_voltage": 2, "quick_stop": 3}
+
 # Modes of operation (0x6060).
 MODE_CYCLIC_SYNC_POSITION = 8
 MODE_CYCLIC_SYNC_VELOCITY = 9

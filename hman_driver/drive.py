@@ -22,6 +22,7 @@ import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError, SdoVariable
 
 from .cia402 import (
+    ABORT_CONNECTION_CODES,
     MODE_CYCLIC_SYNC_TORQUE,
     PATH_TO_ENABLED,
     Command,
@@ -133,7 +134,8 @@ class Cia402Drive:
         """Bring the drive to PRE-OPERATIONAL and write the whole configuration by SDO.
 
         Checks the device type (0x1000) and the encoder resolution (0x608F); writes the heartbeat
-        time (0x1017), the PDO set of ``drives_cfg.pdos`` (PDOs not in it are switched off), the
+        time (0x1017), the master supervision (consumer heartbeat 0x1016, abort connection option
+        0x6007) when the master sends a heartbeat, the PDO set of ``drives_cfg.pdos`` (PDOs not in it are switched off), the
         rated torque (0x6076, mN·m) and torque limit (0x6072); selects cyclic synchronous torque
         (0x6060 = 10) and waits for 0x6061 to confirm it.
         """
@@ -146,6 +148,11 @@ class Cia402Drive:
                 self.node_id,
             )
         self._write(0x1017, 0, self.cfg.heartbeat_producer_ms)
+        if self.cfg.master_heartbeat_ms > 0:
+            # CiA 301 7.5.2.20: bits 16-23 the producer's node id, bits 0-15 the time in ms.
+            # The drive watches from the first heartbeat it receives after this write.
+            self._write(0x6007, 0, ABORT_CONNECTION_CODES[self.cfg.abort_connection])
+            self._write(0x1016, 1, (self.cfg.master_node_id << 16) | self.cfg.master_heartbeat_timeout_ms)
         self._pdos = self._configure_pdos()
         self._write(0x6076, 0, rated_torque_to_wire(self.cfg.rated_torque_nm))
         self._write(0x6072, 0, self.cfg.max_torque_permille)

@@ -115,6 +115,7 @@ class HMan:
         self._cyclic = False
         self._shut = False
         self._maybe_enabled = False  # set-up began enabling drives (shutdown must disable them)
+        self._master_hb: can.broadcastmanager.CyclicSendTaskABC | None = None
         self.cycle = 0
         self.period = self.cfg.period_s
         self._q_offset = [0.0, 0.0]
@@ -176,6 +177,7 @@ class HMan:
 
         cfg = self.cfg
         self._start_notifier()
+        self._start_master_heartbeat()  # before configure() arms the drives' consumers
         eds = resolve(self.config_path, cfg.drives.eds_file)
         self.drives = [Cia402Drive(self.network, node, cfg.drives, eds) for node in cfg.drives.nodes]
         self.heartbeat = HeartbeatMonitor(self.node_ids, cfg.drives.heartbeat_timeout_s)
@@ -194,6 +196,19 @@ class HMan:
             self.bias_force_sensor()
         if zero:
             self.zero_encoders()
+
+    def _start_master_heartbeat(self) -> None:
+        """The master's heartbeat, which the drives consume (drives.master_heartbeat_ms).
+
+        Sent with python-can's ``send_periodic``: on socketcan that is the kernel's broadcast
+        manager, so it keeps time whatever the loop does and stops when this process dies, which
+        is what the drives must notice. (A hung but living process keeps it going: the loop's own
+        supervisor and the drives' torque limit are the guards there.)"""
+        d = self.cfg.drives
+        if d.master_heartbeat_ms <= 0 or self._master_hb is not None:
+            return
+        msg = can.Message(arbitration_id=0x700 + d.master_node_id, data=b"\x05", is_extended_id=False)
+        self._master_hb = self.bus.send_periodic(msg, d.master_heartbeat_ms * 1e-3, store_task=False)
 
     def _start_notifier(self) -> None:
         if self.network.notifier is None:
@@ -520,6 +535,12 @@ class HMan:
                 log.error("shutdown: %s failed: %s", what, exc)
         self._cyclic = False
         self._stop_notifier()
+        if self._master_hb is not None:  # last: the drives are already stopped and disabled
+            try:
+                self._master_hb.stop()
+            except Exception as exc:
+                log.error("shutdown: stopping the master heartbeat failed: %s", exc)
+            self._master_hb = None
         if self._own_bus:
             self.bus.shutdown()
 

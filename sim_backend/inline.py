@@ -38,6 +38,21 @@ class _EmulatorEnd(can.BusABC):
         return None, False  # frames are pushed to the emulator, never pulled
 
 
+class _InlineCyclicTask(can.broadcastmanager.CyclicSendTaskABC):
+    """``InlineBus.send_periodic``: sent from the caller's thread whenever the bus is polled and
+    the next one is due, like the emulator's own heartbeats. A thread (python-can's default)
+    would take the GIL from the loop; hardware timing is not needed when both ends are here."""
+
+    def __init__(self, bus: InlineBus, messages: Any, period: float) -> None:
+        super().__init__(messages, period)
+        self._bus = bus
+        self.next_due = 0.0  # monotonic s; the first one at the next poll
+
+    def stop(self) -> None:
+        if self in self._bus._periodic:
+            self._bus._periodic.remove(self)
+
+
 class InlineBus(can.BusABC):
     """The master's side. ``attach(emulator)`` after building the emulator on ``emulator_end``."""
 
@@ -48,6 +63,7 @@ class InlineBus(can.BusABC):
         self._next_poll = 0.0
         self._cond = threading.Condition()
         self._waiting = 0  # threads blocked in recv; the loop thread never is (frames are queued)
+        self._periodic: list[_InlineCyclicTask] = []
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         self.emulator_end = _EmulatorEnd(self)
 
@@ -62,20 +78,44 @@ class InlineBus(can.BusABC):
         if self.emulator is not None:
             self.emulator.handle(msg)
 
+    def _send_periodic_internal(
+        self,
+        msgs: Any,
+        period: float,
+        duration: float | None = None,
+        autostart: bool = True,
+        modifier_callback: Any = None,
+    ) -> can.broadcastmanager.CyclicSendTaskABC:
+        if duration is not None or modifier_callback is not None:
+            raise NotImplementedError("InlineBus.send_periodic: no duration or modifier_callback")
+        task = _InlineCyclicTask(self, msgs, period)
+        self._periodic.append(task)
+        return task
+
+    def _poll(self, now: float) -> None:
+        """Time-driven frames both ways: the master's periodic ones first (a drive watching
+        them must see the latest before it judges), then the emulator's heartbeats."""
+        for task in self._periodic:
+            if now >= task.next_due:
+                for msg in task.messages:
+                    self.send(msg)
+                task.next_due = now + task.period
+        self.emulator.poll(now)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         rx = self._rx
         now = time.monotonic()
         if now >= self._next_poll and self.emulator is not None:
             # Heartbeats are due by wall-clock time, also while frames keep arriving (flat out).
             self._next_poll = now + 0.001
-            self.emulator.poll(now)
+            self._poll(now)
         if not rx and self.emulator is not None:
             # Nothing queued: only time-driven frames (heartbeats) can still come; let the
             # emulator produce them while waiting out the timeout.
             deadline = None if timeout is None else time.monotonic() + timeout
             while True:
                 now = time.monotonic()
-                self.emulator.poll(now)
+                self._poll(now)
                 if rx or (deadline is not None and now >= deadline):
                     break
                 wait = 0.001 if deadline is None else max(0.0, min(0.001, deadline - now))

@@ -57,6 +57,21 @@ def test_cross_field_rule_reported_with_path(tmp_path: Path) -> None:
     assert e.value.key == "drives"
 
 
+@pytest.mark.parametrize(
+    ("text", "what"),
+    [
+        ("drives: {master_node_id: 1}\n", "master_node_id"),  # a drive's id
+        ("drives: {master_node_id: 128}\n", "master_node_id"),
+        ("drives: {master_heartbeat_ms: 100, master_heartbeat_timeout_ms: 100}\n", "timeout_ms above"),
+        ("drives: {abort_connection: shrug}\n", "'quick_stop'"),
+    ],
+)
+def test_master_supervision_settings_checked(tmp_path: Path, text: str, what: str) -> None:
+    with pytest.raises(ConfigError, match=what) as e:
+        load_config(write(tmp_path, text))
+    assert e.value.key.startswith("drives")
+
+
 def test_literal_choices_listed(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="'short'") as e:
         load_config(write(tmp_path, "force_sensor: {request: medium}\n"))

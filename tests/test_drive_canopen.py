@@ -279,6 +279,12 @@ def test_sdo_reads_and_aborts(master, emu):
         node.sdo[0x6076].raw = 0
     with aborts(0x06090030):
         node.sdo[0x605A].raw = 9
+    with aborts(0x06090030):
+        node.sdo[0x6007].raw = 4  # abort connection: 0..3 (negative codes: manufacturer's)
+    with aborts(0x06090030):
+        node.sdo[0x1016][1].raw = (0x80 << 16) | 100  # the consumed node id must be 1..127
+    node.sdo[0x1016][1].raw = (0x7F << 16) | 100
+    assert node.sdo[0x1016][1].raw == 0x007F0064
 
 
 # ------------------------------------------------------------------ PDO configuration rules

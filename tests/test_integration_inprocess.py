@@ -274,3 +274,73 @@ def test_controlword_goes_by_sdo_when_no_rpdo_carries_it() -> None:
     finally:
         emu.stop()
         emu_bus.shutdown()
+
+
+def _emcy_codes(listener: can.BusABC, nodes: set[int], code: int, bound_s: float) -> set[int]:
+    """Nodes that sent EMCY ``code`` before ``bound_s`` passed (returns once all did)."""
+    seen: set[int] = set()
+    deadline = time.monotonic() + bound_s
+    while seen != nodes and (left := deadline - time.monotonic()) > 0:
+        msg = listener.recv(left)
+        node = None if msg is None else msg.arbitration_id - 0x080
+        if node in nodes and len(msg.data) == 8 and int.from_bytes(msg.data[:2], "little") == code:
+            seen.add(node)
+    return seen
+
+
+def test_drives_stop_when_the_master_heartbeat_stops(threaded) -> None:  # type: ignore[no-untyped-def]
+    """The master sends its heartbeat (0x700 + drives.master_node_id, drives.master_heartbeat_ms)
+    and each drive consumes it (0x1016): when it stops, as when the master's process dies, both
+    drives quick-stop (0x6007 = 3) and say so with EMCY 0x8130; a new master then enables
+    them again."""
+    robot, emu, channel = threaded
+    d = CFG.drives
+    listener = can.Bus(
+        interface="virtual",
+        channel=channel,
+        can_filters=[{"can_id": 0x700 + d.master_node_id, "can_mask": 0x7FF}]
+        + [{"can_id": 0x080 + n.node_id, "can_mask": 0x7FF} for n in d.nodes],
+    )
+    try:
+        robot.setup()
+        assert cycle(robot).drives_fresh
+        assert all(dr.state is DriveState.OPERATION_ENABLED for dr in emu.drives)
+        beats = []
+        while len(beats) < 3:
+            msg = listener.recv(2.0)
+            assert msg is not None, f"no master heartbeat on 0x{0x700 + d.master_node_id:03X}"
+            if msg.arbitration_id == 0x700 + d.master_node_id:
+                beats.append(msg)
+        assert all(bytes(m.data) == b"\x05" for m in beats)  # NMT OPERATIONAL
+        bound = 20 * d.master_heartbeat_timeout_ms * 1e-3
+        assert _emcy_codes(listener, {1, 2}, 0x8130, 0.0) == set()  # nothing tripped so far
+
+        robot._master_hb.stop()  # the master "dies": no heartbeat, no frames at all
+        assert _emcy_codes(listener, {1, 2}, 0x8130, bound) == {1, 2}
+        for dr in emu.drives:
+            assert dr.state in (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED)
+            assert dr.torque_command_nm == 0.0
+            assert dr.consumer_timeouts == 1
+    finally:
+        listener.shutdown()
+    robot.shutdown()
+    with HMan(CFG, interface="virtual", channel=channel) as again:
+        again.setup()
+        assert cycle(again).drives_fresh
+        assert all(dr.state is DriveState.OPERATION_ENABLED for dr in emu.drives)
+
+
+def test_inline_bus_sends_the_master_heartbeat_from_the_callers_thread() -> None:
+    """On the built-in emulator's bus the master heartbeat is no thread: it goes out when the
+    bus is polled, before the drives judge it, so an idle spell never trips them."""
+    bus, emu = inline_emulator(CFG, None, seed=1)
+    with HMan(CFG, bus=bus) as robot:
+        robot.setup(bias=False, zero=False)
+        assert len(bus._periodic) == 1 and bus._periodic[0].period == CFG.drives.master_heartbeat_ms * 1e-3
+        for dr in emu.drives:  # a long idle spell, then the loop comes back
+            dr._consumer_last -= 10.0
+            dr._last_poll -= 10.0
+        assert cycle(robot).drives_fresh
+        assert all(dr.state is DriveState.OPERATION_ENABLED and dr.consumer_timeouts == 0 for dr in emu.drives)
+    assert bus._periodic == []  # shutdown stopped it
+    bus.shutdown()

@@ -95,6 +95,12 @@ class DrivesConfig:
     encoder_increments_per_rev: int = 40_000  # 0x608F:01 / :02 = increments per motor revolution
     heartbeat_producer_ms: int = 20  # written into 0x1017 of each drive
     heartbeat_timeout_s: float = 0.1  # master declares the node lost after this silence
+    # The drives watch the master (CiA 301 heartbeat consumer 0x1016): if its heartbeat stops
+    # (process killed, crashed, cable cut) they perform the abort-connection option (0x6007).
+    master_node_id: int = 0x7F  # the master's heartbeat goes out on 0x700 + this id
+    master_heartbeat_ms: int = 20  # the master's heartbeat period; 0: none, the drives do not watch
+    master_heartbeat_timeout_ms: int = 100  # consumer time written into 0x1016:01 of each drive
+    abort_connection: Literal["fault", "disable_voltage", "quick_stop"] = "quick_stop"  # 0x6007
     sdo_timeout_s: float = 0.5
     state_timeout_s: float = 1.0  # per 402 state transition
     pdos: tuple[PdoConfig, ...] = field(default_factory=lambda: DEFAULT_PDOS)
@@ -107,6 +113,17 @@ class DrivesConfig:
             raise ValueError("exactly two drives (the HMan has two motors)")
         if self.rated_torque_nm <= 0 or self.encoder_increments_per_rev <= 0:
             raise ValueError("positive rated_torque_nm and encoder_increments_per_rev")
+        if not 1 <= self.master_node_id <= 127 or self.master_node_id in ids:
+            raise ValueError(f"master_node_id in 1..127 and not a drive's id {ids}")
+        if self.master_heartbeat_ms < 0:
+            raise ValueError("master_heartbeat_ms >= 0 (0: no master heartbeat)")
+        if self.master_heartbeat_ms and not (
+            self.master_heartbeat_ms < self.master_heartbeat_timeout_ms <= 0xFFFF
+        ):
+            raise ValueError(
+                "master_heartbeat_timeout_ms above master_heartbeat_ms and at most 65535 "
+                "(0x1016 holds 16 bits of ms)"
+            )
 
 
 @dataclass(frozen=True)

@@ -93,6 +93,7 @@ ABORT_VALUE_TOO_LOW = 0x06090032
 EMCY_PDO_LENGTH_SHORT = 0x8210  # PDO not processed due to length error
 EMCY_PDO_LENGTH_LONG = 0x8220  # PDO length exceeded
 EMCY_RPDO_TIMEOUT = 0x8250
+EMCY_HEARTBEAT = 0x8130  # life guard error or heartbeat error (a consumed heartbeat timed out)
 
 PDO_INVALID = 1 << 31
 _EPS_S = 1e-9  # simulated times are sums of float periods: 10 x 0.001 may fall short of 0.01
@@ -293,6 +294,16 @@ class EmulatedDrive:
         self._hb_period_s = 0.0
         self._hb_next: float | None = None
         self._hb_msg = can.Message(arbitration_id=0x700 + self.node_id, is_extended_id=False, data=b"\0")
+        # Heartbeat consumer (0x1016:01): the master's heartbeat COB-ID and time; watching starts
+        # at the first heartbeat received (CiA 301), a timeout triggers 0x6007 once per silence.
+        self._consumer_cob: int | None = None
+        self._consumer_s = 0.0
+        self._consumer_last: float | None = None  # monotonic s of the last one; None: not watching
+        self._consumer_tripped = False
+        self._last_poll: float | None = None
+        self._abort_option = 1
+        #: Master heartbeats that timed out (for tests and the emulator's statistics).
+        self.consumer_timeouts = 0
 
         self._rpdos = [_Pdo(True, n) for n in range(1, 5)]
         self._tpdos = [_Pdo(False, n) for n in range(1, 5)]
@@ -321,6 +332,7 @@ class EmulatedDrive:
             0x6072: store(0x6072),
             0x6076: self._on_rated_torque,
             0x605A: self._on_quick_stop_option,
+            0x6007: self._on_abort_option,
             0x1017: self._set_heartbeat_ms,
             0x1005: self._on_sync_cob_id,
             **dict.fromkeys(_DERIVED, self._read_only),
@@ -343,7 +355,8 @@ class EmulatedDrive:
         return can_id in self._rpdo_by_cob
 
     def handle_frame(self, can_id: int, data: bytes | bytearray, timestamp: float = 0.0) -> bool:
-        """Process a frame if it is one of this drive's RPDOs; returns whether it was.
+        """Process a frame if it is one of this drive's RPDOs (or the heartbeat it consumes);
+        returns whether it was.
 
         Applied only in OPERATIONAL: asynchronous RPDOs (type 254/255) at once, synchronous ones
         (0..240) at the next SYNC. A wrong length is counted and not applied; the first of a run
@@ -351,6 +364,9 @@ class EmulatedDrive:
         """
         channels = self._rpdo_by_cob.get(can_id)
         if channels is None:
+            if can_id == self._consumer_cob and not self.silent:
+                self.heartbeat_received(time.monotonic())
+                return True
             return False
         if self._nmt != NMT_OPERATIONAL or self.silent:
             return True
@@ -434,15 +450,32 @@ class EmulatedDrive:
                 self._emcy(EMCY_RPDO_TIMEOUT, self._error_register | 0x11, bytes((ch.number,)))
         return sent
 
+    def heartbeat_received(self, now: float) -> None:
+        """The consumed (master's) heartbeat arrived at ``now`` (monotonic s): watching starts or
+        goes on, and a tripped consumer re-arms."""
+        self._consumer_last = now
+        self._consumer_tripped = False
+
     def poll(self, now: float | None = None) -> None:
-        """Housekeeping between frames: finish fault reactions and quick stops, and send the
-        heartbeat when due (``now``: wall-clock seconds, default ``time.monotonic()``)."""
+        """Housekeeping between frames: finish fault reactions and quick stops, watch the consumed
+        heartbeat, and send the heartbeat when due (``now``: wall-clock seconds, default
+        ``time.monotonic()``)."""
         if self._auto_pending:
             self._auto_transitions()
+        if now is None:
+            now = time.monotonic()
+        last, prev = self._consumer_last, self._last_poll
+        self._last_poll = now
+        if last is not None and not self._consumer_tripped:
+            if prev is not None and now - prev > 0.5 * self._consumer_s:
+                # The emulator itself did not run (its thread starved of the GIL, the host busy,
+                # nobody polling an inline bus): a drive's firmware never pauses, so that time is
+                # not the master's silence. The heartbeat may also be queued behind this poll.
+                last = self._consumer_last = last + (now - prev)
+            if now - last > self._consumer_s:
+                self._consumer_timeout()
         period = self._hb_period_s
         if period and self._nmt != NMT_INITIALISING:
-            if now is None:
-                now = time.monotonic()
             due = self._hb_next
             if due is None or now >= due:
                 msg = self._hb_msg
@@ -572,6 +605,9 @@ class EmulatedDrive:
             if setter is not None:
                 setter(od.decode_raw(data))
                 return
+        elif index == 0x1016 and subindex == 1:
+            self._on_consumer_heartbeat(od.decode_raw(data))
+            return
         ch = self._by_index.get(index)
         if ch is not None:
             self._write_pdo_param(ch, index == ch.comm, subindex, od.decode_raw(data))
@@ -611,6 +647,7 @@ class EmulatedDrive:
         }
         self._inc_per_rev = self._cfg.encoder_increments_per_rev
         self._qs_option = self._od_default(0x605A)
+        self._abort_option = self._od_default(0x6007) if 0x6007 in od else 1
         self._error_register = 0
         self._auto_pending = False
         self._state = DriveState.NOT_READY_TO_SWITCH_ON
@@ -626,6 +663,8 @@ class EmulatedDrive:
             del store[index]
         self._sync_cob_id = self._od_default(0x1005) & 0x7FF
         self._set_heartbeat_ms(self._od_default(0x1017))
+        od = self.node.object_dictionary
+        self._on_consumer_heartbeat(self._od_default(0x1016, 1) if 0x1016 in od else 0)
         for ch in (*self._rpdos, *self._tpdos):
             raw = self._od_default(ch.comm, 1)
             ch.valid = not raw & PDO_INVALID
@@ -822,6 +861,41 @@ class EmulatedDrive:
         if not 0 <= value <= 8:
             raise SdoAbortedError(ABORT_INVALID_VALUE)
         self._qs_option = value
+
+    def _on_abort_option(self, value: int) -> None:
+        if not 0 <= value <= 3:  # negative codes are manufacturer-specific: this drive has none
+            raise SdoAbortedError(ABORT_INVALID_VALUE)
+        self._abort_option = value
+
+    def _on_consumer_heartbeat(self, value: int) -> None:
+        node, ms = (value >> 16) & 0xFF, value & 0xFFFF
+        if value & 0xFF000000 or (ms and not 1 <= node <= 127):
+            raise SdoAbortedError(ABORT_INVALID_VALUE)
+        with self._lock:
+            self._consumer_cob = 0x700 + node if ms else None
+            self._consumer_s = ms * 1e-3
+            self._consumer_last = None  # watching starts with the next heartbeat received
+            self._consumer_tripped = False
+
+    def _consumer_timeout(self) -> None:
+        """CiA 301 heartbeat event: EMCY 0x8130, then the abort connection option (0x6007)."""
+        with self._lock:
+            self._consumer_tripped = True
+            self.consumer_timeouts += 1
+            master = bytes(((self._consumer_cob or 0x700) - 0x700,))  # which node was lost
+            option, state = self._abort_option, self._state
+            if option == 1 and state is not DriveState.FAULT:
+                self.inject_fault(EMCY_HEARTBEAT, master)  # state first, then the EMCY
+                return
+            if option == 2 and state not in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
+                self._set_state(DriveState.SWITCH_ON_DISABLED)
+            elif option == 3 and state is DriveState.OPERATION_ENABLED:
+                self._set_state(DriveState.QUICK_STOP_ACTIVE)
+                if self._qs_option <= 4:
+                    self._auto_pending = True  # stop, then transition 12 to SWITCH ON DISABLED
+            # The EMCY last: whoever hears it finds the drive already stopped.
+            self._error_register |= 0x11  # generic + communication error
+            self._emcy(EMCY_HEARTBEAT, self._error_register, master)
 
     def _on_sync_cob_id(self, value: int) -> None:
         # Bit 30 would make the drive a SYNC producer, which it is not.
