@@ -122,6 +122,10 @@ def stack_frames(can_id: int, rng: random.Random) -> Iterator[tuple[bytes, dict[
     if can_id == CFG.can.sync_cob_id:
         yield _sync(), {}
         return
+    if can_id == 0x700 + CFG.drives.master_node_id:
+        for state in (0x00, 0x05, 0x7F):
+            yield bytes([state]), {"nmt_state": state, "toggle": 0}
+        return
     for n in nodes:
         if can_id == 0x080 + n:
             cases = [

@@ -87,6 +87,15 @@ def reference_decoders(cfg: HManConfig) -> dict[int, tuple[str, Decoder]]:
                 f"{kind}{pdo.number} {node.name}",
                 _pdo_decoder(PdoCodec(pdo.objects), inc, rated),
             )
+    if drives.master_heartbeat_ms > 0:  # the master's own heartbeat, which the drives consume
+        m = drives.master_node_id
+        mhb = HeartbeatMonitor([m], 1.0)
+
+        def master_heartbeat(d: bytes, m: int = m, hb: HeartbeatMonitor = mhb) -> Decoded:
+            assert hb.feed(0x700 + m, d, 0.0) and len(d) == 1
+            return {"nmt_state": hb.state_code(m), "toggle": d[0] >> 7}
+
+        dec[0x700 + m] = ("heartbeat master", master_heartbeat)
     fs = cfg.force_sensor
     ft = NetFtCodec(
         fs.base_id,
