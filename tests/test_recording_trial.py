@@ -270,3 +270,24 @@ def test_a_recorder_that_falls_behind_is_counted_not_silent(tmp_path: Path) -> N
     assert len(r) == c["cycles_received"]
     assert "RECORDER FELL BEHIND" in r.status["reason"]  # type: ignore[index]
     assert any(e["source"] == "recorder" and "missing" in e["what"] for e in r.events)
+
+
+def test_run_on_the_emulator_prints_estimates_beside_the_truth(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """On the built-in emulator `hman run` knows what it drew: each estimate is printed beside
+    that truth with its relative error (rest_force depends on the pose: no truth)."""
+    from hman_driver.config import load_objects
+
+    cfg = str(relaxed_config(tmp_path / "cfg"))
+    args = ["run", "--object", "sponge", "--actions", "tap,indentation", "--indentation-s", "2"]
+    assert main([*args, "--pace", "flat-out", "--no-record", "--seed", "1", "--config", cfg]) == 0
+    out = capsys.readouterr().out.splitlines()
+    head = out.index("estimates vs the emulated object (this trial's draw):")
+    rows = {ln.split()[0]: ln.split()[1:] for ln in out[head + 2 :]}
+    assert set(rows) >= {"restitution", "stiffness", "viscosity", "rest_force"}
+    est, truth, err = (float(x.rstrip("%")) for x in rows["restitution"])
+    sponge = load_objects().objects["sponge"]
+    assert abs(truth - sponge.restitution) <= 4 * sponge.spread * sponge.restitution  # a draw of it
+    assert err == pytest.approx(100 * (est - truth) / truth, abs=0.01) and abs(err) < 5.0
+    assert rows["rest_force"][1] == "—"

@@ -175,6 +175,24 @@ class TrialRun:
     wall_s: float
     recording: RecorderReport | None
     path: Path | None
+    truth: dict[str, float] | None = None  # the emulated object's drawn properties (emulator only)
+
+
+#: estimate name → SurfaceParams field of the emulated object (rest_force depends on the pose)
+TRUTH_FIELDS = {
+    "restitution": "restitution",
+    "stiffness": "stiffness_n_per_m",
+    "viscosity": "viscosity_ns_per_m",
+    "friction": "friction",
+}
+
+
+def emulated_truth(tgt: Target) -> dict[str, float] | None:
+    """What the built-in emulator drew for this trial's object, by estimate name."""
+    surface = getattr(tgt.emulator, "surface", None)
+    if surface is None:
+        return None
+    return {k: float(getattr(surface, f)) for k, f in TRUTH_FIELDS.items()}
 
 
 def run_trial(
@@ -223,7 +241,7 @@ def run_trial(
             # the robot is shut down first; then the recording is closed
             if recorder is not None:
                 rec_report = recorder.finish(result)
-    return TrialRun(result, wall, rec_report, path)
+    return TrialRun(result, wall, rec_report, path, emulated_truth(tgt))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -238,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"hman run: {exc}", file=sys.stderr)
         return 1
     result, rec_report = done.result, done.recording
-    report(result, done.wall_s)
+    report(result, done.wall_s, done.truth)
     if rec_report is not None:
         print(rec_report.line())
         for w in rec_report.warnings():
@@ -248,7 +266,7 @@ def run(args: argparse.Namespace) -> int:
     return 0 if rec_report is None or rec_report.complete else 3
 
 
-def report(result: TrialResult, wall: float) -> None:
+def report(result: TrialResult, wall: float, truth: dict[str, float] | None = None) -> None:
     print(f"trial {result.status}{': ' + result.reason if result.reason else ''}")
     for line in result.rt:
         print(line)
@@ -262,6 +280,17 @@ def report(result: TrialResult, wall: float) -> None:
             f"tap: ψ = {r.psi if r.psi is not None else float('nan'):.4f}"
             + (f" ({r.reason})" if not r.ok else "")
         )
-    print("estimates:")
+    if not truth:
+        print("estimates:")
+        for k, v in result.estimates.items():
+            print(f"  {k:12s} {v:12.4f}")
+        return
+    print("estimates vs the emulated object (this trial's draw):")
+    print(f"  {'':12s} {'estimate':>12s} {'truth':>12s} {'error':>8s}")
     for k, v in result.estimates.items():
-        print(f"  {k:12s} {v:12.4f}")
+        t = truth.get(k)
+        if t is None:
+            print(f"  {k:12s} {v:12.4f} {'—':>12s}")
+        else:
+            err = f"{100 * (v - t) / t:+7.2f}%" if t else ""
+            print(f"  {k:12s} {v:12.4f} {t:12.4f} {err:>8s}")
