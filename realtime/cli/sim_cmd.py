@@ -61,4 +61,8 @@ def run(args: argparse.Namespace) -> int:
             f"tx {s.frames_tx}, unknown ids {s.unknown_id}, bad lengths {s.bad_length}, handler errors {s.errors}",
             flush=True,
         )
+        lost = {d.node_id: d.consumer_timeouts for d in emu.drives if d.consumer_timeouts}
+        if lost:  # the master's heartbeat stopped: each drive performed its 0x6007 option
+            states = ", ".join(f"node {d.node_id} {d.state.value}" for d in emu.drives)
+            print(f"hman sim: master heartbeat lost (times per node {lost}); drives now {states}", flush=True)
     return 0
