@@ -12,6 +12,10 @@ drives:
   # emulator is still found 1-1.5 s later, well before the 5-missed-cycle stop (flat-out waits
   # 0.5 s per missing cycle, so that one needs 3 s): the heartbeat names the lost node first.
   heartbeat_timeout_s: 1.0
+  # The other way round: the drives (hman sim) watch hman run's heartbeat, sent by the kernel's
+  # broadcast manager on time; but the sim, 10-40x slower under TCG, may read it late from its
+  # socket behind a backlog of cycle frames.
+  master_heartbeat_timeout_ms: 2000
   sdo_timeout_s: 5.0          # one SDO round trip through the other process
   state_timeout_s: 10.0       # 402 state / mode confirmations, polled by SDO
 force_sensor:
