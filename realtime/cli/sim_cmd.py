@@ -98,7 +98,13 @@ def run(args: argparse.Namespace) -> int:
             f"0x{cfg.force_sensor.base_id:03X} on {args.interface} {args.channel}, object {args.object or 'none'}",
             flush=True,
         )
-        stop.wait()
+        reported = 0
+        while not stop.wait(0.1):  # a drive that lost the master's heartbeat says so at once
+            lost = sum(d.consumer_timeouts for d in emu.drives)
+            if lost > reported:
+                reported = lost
+                states = ", ".join(f"node {d.node_id} {d.state.value}" for d in emu.drives)
+                print(f"hman sim: master heartbeat lost; drives now {states}", flush=True)
     finally:
         emu.stop()
         bus.shutdown()
@@ -111,5 +117,7 @@ def run(args: argparse.Namespace) -> int:
         lost = {d.node_id: d.consumer_timeouts for d in emu.drives if d.consumer_timeouts}
         if lost:  # the master's heartbeat stopped: each drive performed its 0x6007 option
             states = ", ".join(f"node {d.node_id} {d.state.value}" for d in emu.drives)
-            print(f"hman sim: master heartbeat lost (times per node {lost}); drives now {states}", flush=True)
+            print(
+                f"hman sim: master heartbeat lost, timeouts per node {lost}; drives now {states}", flush=True
+            )
     return 0

@@ -359,3 +359,59 @@ def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
         for child in (sim, run):
             if child is not None:
                 child.kill()
+
+
+def test_sigkill_of_the_run_mid_trial_makes_the_drives_quick_stop(
+    tmp_path: Path, vcan_bus: Callable[..., can.BusABC]
+) -> None:
+    """SIGKILL ``hman run`` (the master) mid-trial: none of its shutdown runs, but its
+    heartbeat (0x700 + drives.master_node_id, sent by the kernel's broadcast manager) stops
+    with it; both emulated drives, which consume it (0x1016), quick-stop (0x6007) and send
+    EMCY 0x8130 naming the master, and end up with the power stage off."""
+    from hman_driver.config import load_config
+
+    cfg_path = write_config(tmp_path)
+    cfg = load_config(cfg_path)
+    d = cfg.drives
+    nodes = {n.node_id for n in d.nodes}
+    master_hb = 0x700 + d.master_node_id
+    watch = vcan_bus(
+        can_filters=[
+            {"can_id": i, "can_mask": 0x7FF, "extended": False}
+            for i in (cfg.can.sync_cob_id, master_hb, *(0x080 + n for n in nodes))
+        ]
+    )
+    sim: Child | None = None
+    run: Child | None = None
+    try:
+        sim = start_sim(tmp_path, cfg_path, CHANNEL, OBJECT)
+        args = ["run", "--interface", "socketcan", "--channel", CHANNEL, "--object", OBJECT,
+                "--pace", "flat-out", "--config", str(cfg_path), "--no-record"]  # fmt: skip
+        run = Child("run", hman_argv(*args), tmp_path)
+        syncs = beats = 0
+        while syncs < 100 or beats < 2:  # inside the surface search, the heartbeat running
+            msg = watch.recv(timeout=START_BOUND)
+            assert msg is not None, f"{syncs} SYNCs, {beats} master heartbeats:\n{run.output()}"
+            syncs += msg.arbitration_id == cfg.can.sync_cob_id
+            beats += msg.arbitration_id == master_hb and bytes(msg.data) == b"\x05"
+            assert msg.arbitration_id - 0x080 not in nodes, f"EMCY before the kill: {msg}"
+        run.proc.send_signal(signal.SIGKILL)
+        assert run.proc.wait(timeout=STOP_BOUND) == -signal.SIGKILL
+        emcy: dict[int, bytes] = {}
+        while set(emcy) != nodes:  # the consumer time (stack_config.yaml) and a VM's delays
+            msg = watch.recv(timeout=STOP_BOUND)
+            assert msg is not None, f"no EMCY 0x8130 from {nodes - set(emcy)}:\n{sim.output()}"
+            node = msg.arbitration_id - 0x080
+            if node in nodes and bytes(msg.data[:2]) == (0x8130).to_bytes(2, "little"):
+                emcy[node] = bytes(msg.data)
+        assert all(e[3] == d.master_node_id for e in emcy.values()), emcy  # names the lost node
+        line = sim.wait_line(lambda s: s.startswith("hman sim: master heartbeat lost;"), STOP_BOUND, "lost")
+        assert "OPERATION ENABLED" not in line, line
+        assert sim.stop() == 0, sim.output()
+        want = ", ".join(f"node {n} SWITCH ON DISABLED" for n in sorted(nodes))
+        once = "{" + ", ".join(f"{n}: 1" for n in sorted(nodes)) + "}"
+        assert f"timeouts per node {once}; drives now {want}" in sim.stdout, sim.output()
+    finally:
+        for child in (run, sim):
+            if child is not None:
+                child.kill()
