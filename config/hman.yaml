@@ -67,7 +67,11 @@ plant:                        # the emulator's robot (sim_backend); unused on th
 loop:
   rate_hz: 1000.0
   cycle_timeout_s: 0.0006
-  spin_s: 0.0002
+  # Sleep until this long before each deadline, then spin. Measured on a 2-vCPU VM (hman bench
+  # loop, 20 s): p99 lateness 166-180 µs at 0.2 ms, 19-46 µs at 0.4-0.5 ms (an idle vCPU wakes
+  # late). Keep compute + spin well under 95 % of the period: a SCHED_FIFO task busy past
+  # kernel.sched_rt_runtime_us is throttled for the rest of the second (50 ms stalls at 0.8 ms).
+  spin_s: 0.0004
   realtime_priority: 80
   cpu: null
   lock_memory: true

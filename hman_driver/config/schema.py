@@ -184,7 +184,7 @@ class PlantConfig:
 class LoopConfig:
     rate_hz: float = 1000.0
     cycle_timeout_s: float = 0.0006  # wait for this cycle's TPDOs and force frames
-    spin_s: float = 0.0002  # sleep to this much before the deadline, then spin
+    spin_s: float = 0.0004  # sleep to this much before the deadline, then spin (config/hman.yaml)
     realtime_priority: int = 80  # SCHED_FIFO priority (0 = don't ask)
     cpu: int | None = None  # pin the loop here (None = last CPU)
     lock_memory: bool = True
