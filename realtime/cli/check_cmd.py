@@ -81,6 +81,14 @@ def report(robot: HMan, st, states, fresh: int, cycles: int, t_setup: float, t_c
     lines.append(
         f"heartbeat: {'lost ' + str(lost) if lost else 'all drives alive'}; events: {len(robot.events)}"
     )
+    d = robot.cfg.drives
+    if d.master_heartbeat_ms > 0:  # written by confirmed SDO at set-up (0x1016, 0x6007)
+        lines.append(
+            f"master heartbeat: 0x{0x700 + d.master_node_id:03X} every {d.master_heartbeat_ms} ms; the drives "
+            f"{d.abort_connection.replace('_', ' ')} after {d.master_heartbeat_timeout_ms} ms without it"
+        )
+    else:
+        lines.append("master heartbeat: off (drives.master_heartbeat_ms = 0): the drives do not watch the master")
     for _t, kind, text in robot.events[-5:]:
         lines.append(f"  {kind}: {text}")
     lines.append(f"bus budget: {100 * robot.budget.load:.1f} % worst case at {robot.cfg.loop.rate_hz:g} Hz")
