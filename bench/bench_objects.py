@@ -3,6 +3,7 @@ indentation, sliding) per object and seed, through the whole stack, exactly as `
 --object NAME --pace flat-out --no-record --seed S`` makes it (``realtime.cli.run_cmd.run_trial``).
 
     python bench/bench_objects.py [--indentation-s S] [--seeds N] [--objects a,b,...] [--jobs J]
+                                  [--set KEY=VALUE ...]
 
 Truth is the trial's drawn object (``emu.surface``); each cell is the relative error of the
 estimate (κ = stiffness, d = viscosity, μ = friction, ψ = restitution) in %, one value per seed.
@@ -24,16 +25,32 @@ if __package__ in (None, ""):
 FEATURES = (("stiffness", "κ"), ("viscosity", "d"), ("friction", "μ"), ("restitution", "ψ"))
 
 
-def run_one(name: str, seed: int, indentation_s: float | None, config: str | None) -> dict:
+def overrides(indentation_s: float | None, sets: list[str]) -> dict:
+    """Config overrides: the indentation duration and ``--set a.b.c=VALUE`` (VALUE read as YAML)."""
+    import yaml
+
+    ov: dict = {}
+    if indentation_s is not None:
+        ov = {"actions": {"indentation": {"duration_s": indentation_s}}}
+    for item in sets:
+        path, _, value = item.partition("=")
+        node = ov
+        *parents, leaf = path.split(".")
+        for k in parents:
+            node = node.setdefault(k, {})
+        node[leaf] = yaml.safe_load(value)
+    return ov
+
+
+def run_one(name: str, seed: int, ov: dict, config: str | None) -> dict:
     """One trial on ``name`` with emulator seed ``seed``: the relative errors by feature."""
-    from realtime.cli.run_cmd import run_trial
     from realtime.cli.common import load
+    from realtime.cli.run_cmd import run_trial
 
     args = argparse.Namespace(
         config=config, interface=None, channel=None, object=name, seed=seed, trial=0,
         pace="flat-out", no_record=True, record=None, progress=None,
     )  # fmt: skip
-    ov = {"actions": {"indentation": {"duration_s": indentation_s}}} if indentation_s is not None else {}
     cfg = load(args, ov)
     done = run_trial(args, cfg, ["tap", "indentation", "sliding"], say=None)
     res, truth = done.result, done.truth or {}
@@ -51,14 +68,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--objects", help="comma-separated subset (default: all of config/objects.yaml)")
     ap.add_argument("--jobs", type=int, default=1, help="parallel trials (default 1)")
     ap.add_argument("--config", help="stack config (default: config/hman.yaml)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. actions.indentation.force_frequency_kappa_n_per_m=0 (repeatable)",
+    )
     a = ap.parse_args(argv)
 
     from hman_driver.config import load_objects
 
-    lib = load_objects()
+    lib = load_objects().objects
     names = a.objects.split(",") if a.objects else list(lib)
     groups = {n: lib[n].group for n in names}
-    tasks = [(n, s, a.indentation_s, a.config) for n in names for s in range(a.seeds)]
+    ov = overrides(a.indentation_s, a.set)
+    tasks = [(n, s, ov, a.config) for n in names for s in range(a.seeds)]
     t0 = time.perf_counter()
     if a.jobs > 1:
         with ProcessPoolExecutor(a.jobs) as ex:
@@ -69,7 +94,10 @@ def main(argv: list[str] | None = None) -> int:
 
     by = {(r["name"], r["seed"]): r for r in rows}
     dur = f"{a.indentation_s:g} s" if a.indentation_s is not None else "config default"
-    print(f"indentation {dur}, seeds 0..{a.seeds - 1}, {len(rows)} trials in {wall:.0f} s; error in % (per seed)")
+    extra = f" ({', '.join(a.set)})" if a.set else ""
+    print(
+        f"indentation {dur}{extra}, seeds 0..{a.seeds - 1}, {len(rows)} trials in {wall:.0f} s; error in % (per seed)"
+    )
     head = " | ".join(f"{sym} err %" for _, sym in FEATURES)
     print(f"| object | group | {head} |")
     print("|---|---|" + "---|" * len(FEATURES))

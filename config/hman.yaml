@@ -106,7 +106,9 @@ actions:
   tap: {approach_speed_m_per_s: 0.05, start_distance_m: 0.01, retract_distance_m: 0.01, dwell_s: 0.02, timeout_s: 2.0,
         coast_distance_m: 0.003}     # free flight into the object from 3 mm before the surface
   indentation: {amplitude_m: 0.01, angular_frequency_rad_per_s: 8.0, offset_m: 0.01, duration_s: 20.0,
-                max_force_n: 8.0, min_force_n: 1.0, approach_s: 0.5}   # scaled down on stiff objects (probe κ)
+                max_force_n: 8.0, min_force_n: 1.0, approach_s: 0.5,   # scaled down on stiff objects (probe κ)
+                # force mode: ω = 8·√(κ_probe/2000) rad/s up to 80 (steel ~78): d·ẋ above the noise
+                force_frequency_kappa_n_per_m: 2000.0, max_force_angular_frequency_rad_per_s: 80.0}
   sliding: {speed_m_per_s: 0.04, normal_force_n: 4.0, duration_s: 2.0}   # normal axis in force mode
 
 safety:

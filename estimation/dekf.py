@@ -99,6 +99,7 @@ class DualEKF:
             qt[1][2],
             qt[2][2],
             p.r_theta,
+            1.0 if p.theta_state_noise else 0.0,
             p.bilateral,
             lim.max_variance,
             lim.max_abs_position,
@@ -181,7 +182,7 @@ class DualEKF:
         (
             hdt, dtmn, dtmt, iveps, rn, rt,
             q00, q01, q11, q22, q23, q24, q33, q34, q44,
-            s00, s01, s02, s11, s12, s22, rth,
+            s00, s01, s02, s11, s12, s22, rth, wsn,
             bilateral, lvar, lx, lv, lpar, npd,
         ) = self._c  # fmt: skip
         (
@@ -302,7 +303,11 @@ class DualEKF:
             g0 = t00 + t01 * a + t02 * b
             g1 = t01 + t11 * a + t12 * b
             g2 = t02 + t12 * a + t22 * b
-            si = 1.0 / (g0 + g1 * a + g2 * b + rth)
+            # R_θ plus the variance the estimated regressor x̂⊥ adds, κ̂² P_x⊥ (wsn = 1; 0 = the
+            # plain dual EKF). On a stiff object the encoder's quantisation times κ is several
+            # times the force noise: without this term θ̂ chases it (docs/estimation.md).
+            rv = rth + wsn * (k * k * p00)
+            si = 1.0 / (g0 + g1 * a + g2 * b + rv)
             y = (f_normal_meas - (f0 + k * a + dd * b)) * si
             f0 += g0 * y
             k += g1 * y

@@ -204,6 +204,18 @@ def measurement_c_theta(xi: np.ndarray) -> np.ndarray:
     return np.array([[1.0, xi[0], xi[1]]])
 
 
+def measurement_noise_theta(params: DekfParams, theta: np.ndarray, p_xi: np.ndarray) -> np.ndarray:
+    """Estimator 2's force-measurement noise: ``R_θ + κ̂² P_x⊥x⊥`` (the updated P_ξ) when
+    ``params.theta_state_noise``, else ``R_θ``. The ẋ⊥ part of ``C_ξ P_ξ C_ξᵀ`` (d̂² P_ẋ⊥ẋ⊥) is left
+    out on purpose: Q_ẋ⊥ is inflated to cover model-force error, so P_ẋ⊥ overstates the velocity
+    error and that term would only slow θ̂ on soft objects (docs/estimation.md)."""
+    r = params.r_theta
+    if params.theta_state_noise:
+        kappa = float(np.ravel(theta)[1])
+        r = r + kappa * kappa * float(np.asarray(p_xi)[0, 0])
+    return np.array([[r]])
+
+
 def process_noise_xi(params: DekfParams, contact: bool) -> np.ndarray:
     """Q_ξ for this step; μ's random walk is frozen while nothing touches the surface."""
     q = np.array(params.q_xi, dtype=float)

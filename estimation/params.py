@@ -125,6 +125,11 @@ class DekfParams:
     """Normal-force measurement noise in N² (paper's R; 0.02 N std)."""
     friction_velocity_eps: float = 1e-3
     """v_ε in m/s of the smooth sign s(v) = tanh(v / v_ε) used in the friction law."""
+    theta_state_noise: bool = True
+    """If True estimator 2's force measurement noise is ``R_θ + κ̂² P_x⊥x⊥`` (P_ξ after its update):
+    the regressor x̂⊥ is an estimate, and on a stiff object κ̂²·P_x⊥ (the encoder's quantisation
+    times up to 2e5 N/m) is several times R_θ. False is the plain dual EKF (R_θ alone);
+    docs/estimation.md, "Stiff objects"."""
     bilateral: bool = False
     """If True the surface model holds everywhere (θ always updated, as in the paper's
     simulation); if False the caller's ``in_contact`` flag gates the contact model."""
@@ -169,6 +174,7 @@ class DekfParams:
         object.__setattr__(self, "q_theta", q_th)
         object.__setattr__(self, "r_theta", r_th)
         object.__setattr__(self, "bilateral", bool(self.bilateral))
+        object.__setattr__(self, "theta_state_noise", bool(self.theta_state_noise))
 
     @classmethod
     def paper(cls, **overrides: Any) -> DekfParams:

@@ -6,7 +6,8 @@ Two ``filterpy.kalman.ExtendedKalmanFilter`` objects, fed by the plain numpy mod
 1. θ time update (random walk) while the contact model is active;
 2. ξ predict with ``f(ξ̂, u, θ̂)`` and ``A(ξ̂, θ̂)``;
 3. ξ update with η = [x⊥, x∥];
-4. θ update with f⊥,meas and ``C_θ = [1, x̂⊥, ẋ̂⊥]`` at the updated ξ̂.
+4. θ update with f⊥,meas and ``C_θ = [1, x̂⊥, ẋ̂⊥]`` at the updated ξ̂ (noise
+   ``R_θ + C_ξ P_ξ C_ξᵀ``, :func:`estimation.models.measurement_noise_theta`).
 
 It has no divergence handling: it exists to check the algebra, not to run the robot.
 """
@@ -96,6 +97,7 @@ class ReferenceDEKF:
                 np.array([[f_normal_meas]]),
                 HJacobian=lambda _t: c_theta,
                 Hx=lambda t: c_theta @ t,
+                R=models.measurement_noise_theta(p, self.kf_theta.x, kf.P),
             )
         self._contact = contact
 

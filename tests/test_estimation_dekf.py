@@ -86,6 +86,33 @@ def test_fast_matches_filterpy_reference(bilateral: bool, seed: int) -> None:
     assert worst_cov < 1e-8
 
 
+def test_theta_state_noise_matches_reference_and_matters() -> None:
+    """R_θ + κ̂² P_x⊥ (the default) against the reference's explicit
+    ``models.measurement_noise_theta``, on a stiff θ̂ where the term dominates R_θ; False is the
+    plain dual EKF (R_θ alone) and gives a different θ̂."""
+    rng = np.random.default_rng(7)
+    kw = dict(theta0=(0.5, 1.0e5, 50.0), p_theta0=(1.0, 1.0e8, 100.0), r_xi=(1e-10, 1e-12))
+    rows = _random_inputs(rng, 1000, 1e-3, contact_prob=0.9)
+    theta = {}
+    for flag in (True, False):
+        params = DekfParams(theta_state_noise=flag, **kw)
+        worst_est, worst_cov = _compare(params, rows)
+        assert worst_est < 1e-9
+        assert worst_cov < 1e-8
+        f = DualEKF(params)
+        for row in rows:
+            f.step(*row)
+        theta[flag] = f.theta
+    assert DekfParams(**kw).theta_state_noise
+    assert abs(theta[True][1] - theta[False][1]) > 1.0
+    # the term itself: κ̂² P_x⊥x⊥ added to R_θ
+    p = DekfParams(**kw)
+    r = models.measurement_noise_theta(p, np.array([0.0, 2.0e5, 30.0]), np.diag([1e-12, 1e-6, 1, 1, 1]))
+    assert r[0, 0] == pytest.approx(p.r_theta + 4e10 * 1e-12)
+    p0 = DekfParams(theta_state_noise=False, **kw)
+    assert models.measurement_noise_theta(p0, np.zeros(3), np.eye(5))[0, 0] == p0.r_theta
+
+
 def _compare_stepwise(params: DekfParams, rows) -> tuple[float, float]:
     """Follow the reference; before every step load its state into the fast filter.
 

@@ -45,6 +45,24 @@ def state(t: float, x: float, f: float = 0.0, v: float = 0.0) -> RobotState:
 # ------------------------------------------------------------------------- indentation
 
 
+def test_force_sine_frequency_rises_with_the_probe_stiffness() -> None:
+    """ω = 8·√(κ_probe/κ_ref) between the paper's 8 rad/s and the cap; 0 = always the paper's ω."""
+    from hman_driver.config.schema import IndentationConfig
+    from realtime.actions.indentation import force_frequency, indentation_force
+
+    cfg = IndentationConfig(force_frequency_kappa_n_per_m=2000.0, max_force_angular_frequency_rad_per_s=80.0)
+    assert force_frequency(cfg, None) == 8.0
+    assert force_frequency(cfg, 1500.0) == 8.0
+    assert force_frequency(cfg, 8000.0) == pytest.approx(16.0)
+    assert force_frequency(cfg, 1.0e6) == 80.0
+    assert force_frequency(IndentationConfig(), 1.0e5) == 8.0  # the dataclass default is off
+    w = force_frequency(cfg, 32000.0)
+    assert w == pytest.approx(32.0)
+    for tau in (0.0, 0.3, 1.7):
+        assert indentation_force(cfg, tau, w) == pytest.approx(4.5 - 3.5 * math.cos(w * tau))
+    assert indentation_force(cfg, 0.3) == pytest.approx(4.5 - 3.5 * math.cos(8.0 * 0.3))
+
+
 def test_indentation_reference_is_the_papers_sine_and_its_derivative() -> None:
     cfg = IndentationConfig()  # the paper's A = offset = 0.01 m, ω = 8 rad/s
     assert (cfg.amplitude_m, cfg.offset_m, cfg.angular_frequency_rad_per_s) == (0.01, 0.01, 8.0)

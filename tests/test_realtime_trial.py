@@ -19,6 +19,7 @@ import pytest
 from hman_driver.config import load_config
 from hman_driver.robot import HMan
 from hman_driver.transport import open_bus
+from realtime.actions.indentation import force_frequency
 from realtime.record import COLUMNS
 from realtime.trial import Trial, TrialResult
 from sim_backend import Emulator
@@ -168,14 +169,14 @@ TOLERANCES = {
 
 
 @pytest.fixture(scope="module", params=list(TOLERANCES))
-def full_trial(request: pytest.FixtureRequest) -> tuple[str, TrialResult, SurfaceParams]:
-    result, _, surface = run(request.param, ["tap", "indentation", "sliding"], SHORT)
+def full_trial(request: pytest.FixtureRequest) -> tuple[str, TrialResult, SurfaceParams, Trial]:
+    result, trial, surface = run(request.param, ["tap", "indentation", "sliding"], SHORT)
     assert surface is not None
-    return request.param, result, surface
+    return request.param, result, surface, trial
 
 
 def test_full_trial_completes_with_estimates_near_the_truth(full_trial: tuple) -> None:
-    obj, result, s = full_trial
+    obj, result, s, _ = full_trial
     assert result.completed, result.reason
     assert result.actions == ("surface_search", "tap", "indentation", "sliding")
     truth = {
@@ -191,7 +192,7 @@ def test_full_trial_completes_with_estimates_near_the_truth(full_trial: tuple) -
 
 def test_sliding_speed_and_normal_force(full_trial: tuple) -> None:
     """The paper's sliding: 0.04 m/s along ∥ while holding 4 N along ⊥."""
-    _, result, s = full_trial
+    _, result, s, _ = full_trial
     times = phase_times(result, "sliding")
     sl = between(result, times["slide"] + 0.2, times["lift"])  # after the start-up transient
     series = result.series
@@ -206,17 +207,22 @@ def test_sliding_speed_and_normal_force(full_trial: tuple) -> None:
 
 
 def test_indentation_follows_its_reference(full_trial: tuple) -> None:
-    _, result, _ = full_trial
+    _, result, _, trial = full_trial
     times = phase_times(result, "indentation")
     ind = between(result, times["indent"] + 0.5, result.action_windows["indentation"][1])
     series = result.series
     assert ind.sum() > 3000
     f = series["f_n"][ind]
     assert f.min() > 0.0  # stays in contact
-    # the force oscillates at the paper's 8 rad/s: its spectrum peaks there
+    # the force oscillates at the sine's ω (the paper's 8 rad/s, raised with √κ_probe on a stiff
+    # object's force sine): its spectrum peaks there
+    ind_cfg = trial.cfg.actions.indentation
+    omega = force_frequency(ind_cfg, trial.ctx.kappa_probe) if trial.actions[2].force_mode else 8.0
+    if trial.ctx.kappa_probe > 5 * ind_cfg.force_frequency_kappa_n_per_m:
+        assert omega > 16.0
     spec = np.abs(np.fft.rfft(f - f.mean()))
     freq = np.fft.rfftfreq(f.size, 1e-3) * 2 * np.pi
-    assert freq[int(np.argmax(spec))] == pytest.approx(8.0, rel=0.15)
+    assert freq[int(np.argmax(spec))] == pytest.approx(omega, rel=0.15)
 
 
 # ---------------------------------------------------------------------------- position-mode indentation

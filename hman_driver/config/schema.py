@@ -277,6 +277,11 @@ class IndentationConfig:
     max_force_n: float = 8.0
     min_force_n: float = 1.0  # the scaled indentation's lowest force (stays in contact)
     approach_s: float = 0.5  # the last millimetre into the surface, slowly (no impact)
+    # Force mode only: ω = angular_frequency·√(κ_probe / force_frequency_kappa_n_per_m), between the
+    # paper's ω and max_force_angular_frequency (a fixed fraction of the contact's natural frequency
+    # √(κ/m)): on a stiff object the indentation velocity, hence d·ẋ, grows with ω. 0 = paper's ω.
+    force_frequency_kappa_n_per_m: float = 0.0
+    max_force_angular_frequency_rad_per_s: float = 80.0
 
 
 @dataclass(frozen=True)

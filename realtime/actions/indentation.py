@@ -6,7 +6,8 @@ On an object so stiff that κ_probe·(A + offset) > ``max_force_n`` (the paper's
 and excites nothing), the same sine is commanded as a force between min_force_n and max_force_n
 (force mode): the paper adjusts its trajectory "according to the allowed surface deformation",
 and on steel the allowed deformation is a few µm, below what position control can command.
-The paper's soft objects keep its trajectory. The approach moves quickly to 1 mm off the
+The paper's soft objects keep its trajectory. On a stiff object the force sine's ω is raised with
+√κ_probe (:func:`force_frequency`), so the indentation velocity clears the encoder's resolution. The approach moves quickly to 1 mm off the
 surface, then slowly in, so a stiff object is not struck."""
 
 from __future__ import annotations
@@ -38,12 +39,26 @@ def indentation_reference(
     return surface_x + scale * cfg.offset_m + a * math.sin(w * tau), a * w * math.cos(w * tau)
 
 
-def indentation_force(cfg: IndentationConfig, tau: float) -> float:
+def force_frequency(cfg: IndentationConfig, kappa_probe: float | None) -> float:
+    """ω of the force sine: the paper's ω, raised on stiff objects to ω·√(κ_probe/κ_ref) (at most
+    ``max_force_angular_frequency_rad_per_s``; κ_ref = ``force_frequency_kappa_n_per_m``, 0 = off).
+    The indentation velocity amplitude is ω·ΔF/κ: at 8 rad/s and 3.5 N it is 0.15 mm/s on steel,
+    below one encoder step per period, and d·ẋ is lost in the force noise; √κ keeps ω a fixed
+    fraction of the contact's natural frequency √(κ/m⊥)."""
+    w = cfg.angular_frequency_rad_per_s
+    kref = cfg.force_frequency_kappa_n_per_m
+    if kref <= 0 or not kappa_probe or kappa_probe <= kref:
+        return w
+    return max(w, min(cfg.max_force_angular_frequency_rad_per_s, w * math.sqrt(kappa_probe / kref)))
+
+
+def indentation_force(cfg: IndentationConfig, tau: float, omega: float | None = None) -> float:
     """The force reference of a stiff object's indentation: the same sine between min_force_n and
-    max_force_n, starting at its minimum (continuous with the entry)."""
+    max_force_n, starting at its minimum (continuous with the entry); ω = ``omega`` or the paper's."""
     mid = 0.5 * (cfg.max_force_n + cfg.min_force_n)
     amp = 0.5 * (cfg.max_force_n - cfg.min_force_n)
-    return mid - amp * math.cos(cfg.angular_frequency_rad_per_s * tau)
+    w = cfg.angular_frequency_rad_per_s if omega is None else omega
+    return mid - amp * math.cos(w * tau)
 
 
 class Indentation(Action):
@@ -52,6 +67,7 @@ class Indentation(Action):
     def __init__(self, cfg: IndentationConfig) -> None:
         self.cfg = cfg
         self.scale = 1.0
+        self.omega = cfg.angular_frequency_rad_per_s
 
     @property
     def force_mode(self) -> bool:
@@ -60,12 +76,15 @@ class Indentation(Action):
     def begin(self, t: float, st: RobotState, ctx: Context) -> None:
         super().begin(t, st, ctx)
         self.scale = indentation_scale(self.cfg, ctx.kappa_probe)
+        self.omega = self.cfg.angular_frequency_rad_per_s
         if self.force_mode:
+            self.omega = force_frequency(self.cfg, ctx.kappa_probe)
             ctx.event(
                 t,
                 self.name,
                 f"stiff object (κ_probe = {ctx.kappa_probe:.0f} N/m): force sine "
-                f"{self.cfg.min_force_n}–{self.cfg.max_force_n} N instead of the 2 cm position sine",
+                f"{self.cfg.min_force_n}–{self.cfg.max_force_n} N at {self.omega:.1f} rad/s "
+                "instead of the 2 cm position sine",
             )
         self.x_t = st.x_tangential
         self.a = st.x_normal
@@ -99,7 +118,12 @@ class Indentation(Action):
         done = tau >= cfg.duration_s
         if self.force_mode:
             return Setpoint(
-                st.x_normal, 0.0, self.x_t, 0.0, done=done, force_normal=indentation_force(cfg, tau)
+                st.x_normal,
+                0.0,
+                self.x_t,
+                0.0,
+                done=done,
+                force_normal=indentation_force(cfg, tau, self.omega),
             )
         r, rd = indentation_reference(cfg, ctx.surface(), tau, self.scale)
         return Setpoint(r, rd, self.x_t, 0.0, done=done)
