@@ -55,7 +55,7 @@ def test_force_sine_frequency_rises_with_the_probe_stiffness() -> None:
     assert force_frequency(cfg, 1500.0) == 8.0
     assert force_frequency(cfg, 8000.0) == pytest.approx(16.0)
     assert force_frequency(cfg, 1.0e6) == 80.0
-    assert force_frequency(IndentationConfig(), 1.0e5) == 8.0  # the dataclass default is off
+    assert force_frequency(IndentationConfig(force_frequency_kappa_n_per_m=0.0), 1.0e5) == 8.0  # 0 = off
     w = force_frequency(cfg, 32000.0)
     assert w == pytest.approx(32.0)
     for tau in (0.0, 0.3, 1.7):

@@ -280,7 +280,7 @@ class IndentationConfig:
     # Force mode only: ω = angular_frequency·√(κ_probe / force_frequency_kappa_n_per_m), between the
     # paper's ω and max_force_angular_frequency (a fixed fraction of the contact's natural frequency
     # √(κ/m)): on a stiff object the indentation velocity, hence d·ẋ, grows with ω. 0 = paper's ω.
-    force_frequency_kappa_n_per_m: float = 0.0
+    force_frequency_kappa_n_per_m: float = 2000.0
     max_force_angular_frequency_rad_per_s: float = 80.0
 
 
