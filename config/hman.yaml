@@ -99,6 +99,7 @@ estimator:                    # docs/estimation.md: paper's P0, Δ and R; Q tune
   contact_force_n: 0.1        # 5 σ of the force noise: at 2.5 σ noise alone switched the contact model on
   rebase_on_surface: true     # after the search: surface frame, θ restarted from the probe's κ
   rebase_kappa_std: 0.5
+  reopen_friction_on_sliding: true   # P_μμ back to p_xi0 when a sliding starts (stiction before it leaves μ̂ off)
 
 actions:
   surface_search: {speed_m_per_s: 0.01, force_threshold_n: 0.3, max_travel_m: 0.08,

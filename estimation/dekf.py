@@ -161,6 +161,23 @@ class DualEKF:
             pt[0][0], pt[0][1], pt[0][2], pt[1][1], pt[1][2], pt[2][2],
         )  # fmt: skip
 
+    def reopen_friction(self, variance: float | None = None) -> None:
+        """Forget what μ̂'s covariance has learnt: P_μμ back to ``variance`` (default
+        ``params.p_xi0[4][4]``), its cross-covariances with x∥, ẋ∥ zeroed; μ̂ itself is kept.
+
+        Called when a sliding starts. While the finger sticks, the smooth sign s(ẋ̂∥) still
+        follows the velocity estimate's quantisation jitter, so the filter "measures" a friction
+        force that stiction does not produce: μ̂ drifts (towards 0 on some trials) and P_μμ
+        collapses, after which the sliding's real friction takes seconds to pull μ̂ back
+        (docs/estimation.md, "Friction step")."""
+        v = self._params.p_xi0[4][4] if variance is None else float(variance)
+        if not (v > 0.0 and math.isfinite(v)):
+            raise ValueError(f"reopen_friction: variance must be finite and > 0, got {variance!r}")
+        s = list(self._s)
+        s[10] = s[12] = 0.0  # P(x∥, μ), P(ẋ∥, μ)
+        s[13] = v  # P(μ, μ)
+        self._s = tuple(s)
+
     # ------------------------------------------------------------------ hot path
     def step(
         self,

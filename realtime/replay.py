@@ -102,6 +102,7 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
     dekf = DualEKF(params)
     contact_n = cfg.estimator.contact_force_n
     search_done_rebases = cfg.estimator.rebase_on_surface
+    reopen_friction = cfg.estimator.reopen_friction_on_sliding
     threshold = cfg.actions.surface_search.force_threshold_n
     # the command that acted over the period just ended was sent actuation_delay_cycles + 1 ago
     u_acting = collections.deque([(0.0, 0.0)] * (cfg.loop.actuation_delay_cycles + 1))
@@ -136,6 +137,14 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
                 origin = ctx.surface()
             except ActionError:  # the loop would have stopped here: no surface known
                 incomplete = "the recording has no surface for the estimator's re-base"
+        if (
+            k
+            and action[k] != action[k - 1]
+            and 0 <= int(action[k]) < len(seq)
+            and seq[int(action[k])] == "sliding"
+            and reopen_friction
+        ):
+            dekf.reopen_friction()
         u_act = u_acting[0]
         if fresh[k]:
             f = fn[k]

@@ -291,6 +291,9 @@ class Trial:
                         break
                     action = self.actions[ai]
                     started = False
+                    if action.name == "sliding" and cfg.estimator.reopen_friction_on_sliding:
+                        dekf.reopen_friction()
+                        ctx.event(t, "estimator", f"μ re-opened for the sliding (μ̂ = {dekf.mu:.3f})")
                 if max_cycles is not None and n >= max_cycles:
                     status, reason = "aborted", f"stopped after max_cycles = {max_cycles}"
                     break

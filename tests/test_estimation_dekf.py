@@ -474,3 +474,30 @@ def test_bench_module_runs() -> None:
     for key in ("fast_median_us", "reference_median_us", "fast_p99_us", "reference_p99_us"):
         assert math.isfinite(r[key]) and r[key] > 0.0
     assert r["fast_healthy"] == 1.0
+
+
+def test_reopen_friction_resets_only_the_friction_covariance() -> None:
+    """P_μμ back to p_xi0[4] (or the given variance), P(x∥, μ) = P(ẋ∥, μ) = 0, nothing else
+    moved; μ̂ and ξ̂ are kept; a variance that is not finite and positive is refused."""
+    params = DekfParams()
+    rng = np.random.default_rng(3)
+    rows = _random_inputs(rng, 500, 1e-3, contact_prob=1.0)
+    f = DualEKF(params)
+    for row in rows:
+        f.step(*row)
+    before_x, before_p, mu = f.xi, np.array(f.p_xi()), f.mu
+    assert before_p[4, 4] < 0.5 * params.p_xi0[4][4]  # learnt something
+    f.reopen_friction()
+    after = np.array(f.p_xi())
+    assert f.mu == mu and f.xi == before_x
+    assert after[4, 4] == params.p_xi0[4][4]
+    assert after[2, 4] == after[4, 2] == after[3, 4] == after[4, 3] == 0.0
+    keep = np.ones((5, 5), bool)
+    keep[4, :] = keep[:, 4] = False
+    assert np.array_equal(after[keep], before_p[keep])
+    f.reopen_friction(0.25)
+    assert f.p_xi()[4][4] == 0.25
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="reopen_friction"):
+            f.reopen_friction(bad)
+    assert f.healthy

@@ -266,3 +266,37 @@ def test_trajectory_turning_stays_on_its_stretch_and_is_continuous() -> None:
     assert all(r[0] == plain.reference(t)[0] for r, t in zip(ref[::997], taus[::997], strict=True))
     with pytest.raises(ValueError, match="turn_after_m"):
         Trajectory(ScenarioTrajectory(), 1.0, turn_after_m=0.0)
+
+
+# ------------------------------------------------------------------------- surface search
+
+
+def test_probe_waits_for_the_creep_to_stop_not_for_one_zero_velocity_reading() -> None:
+    """A viscous object creeping in at 1.5 mm/s under the probe force: the encoder-derived v⊥
+    reads 0 and 2.36 mm/s on alternate cycles. The hold takes its point only once the position
+    has stopped moving for a whole SETTLE_WINDOW_S, so κ_probe is not read off a creep."""
+    from hman_driver.config.schema import SurfaceSearchConfig
+    from realtime.actions.search import SETTLE_WINDOW_S, SurfaceSearch
+
+    cfg = SurfaceSearchConfig()
+    search, ctx = SurfaceSearch(cfg), Context()
+    t, x = 0.0, SURFACE
+    search.begin(t, state(t, x), ctx)
+    t += DT
+    search.step(t, state(t, x, f=cfg.force_threshold_n + 0.1), ctx)
+    assert search.phase == "hold1" and ctx.surface_x == SURFACE
+    creep_until = 1.0
+    n = 0
+    while search.phase == "hold1" and t < 3.5:
+        n += 1
+        t = (1 + n) * DT
+        v = 0.0
+        if t < creep_until:
+            x += 1.5e-3 * DT
+            v = 2.36e-3 if n % 2 else 0.0
+        sp = search.step(t, state(t, x, f=cfg.probe_force_n, v=v), ctx)
+        assert sp.force_normal == (cfg.probe_force_n if search.phase == "hold1" else 2 * cfg.probe_force_n)
+    assert search.phase == "hold2"
+    assert t >= creep_until + SETTLE_WINDOW_S
+    ((x1, f1),) = search.points
+    assert x1 == pytest.approx(x, abs=1e-12) and f1 == pytest.approx(cfg.probe_force_n)

@@ -289,5 +289,25 @@ def test_run_on_the_emulator_prints_estimates_beside_the_truth(
     est, truth, err = (float(x.rstrip("%")) for x in rows["restitution"])
     sponge = load_objects().objects["sponge"]
     assert abs(truth - sponge.restitution) <= 4 * sponge.spread * sponge.restitution  # a draw of it
-    assert err == pytest.approx(100 * (est - truth) / truth, abs=0.01) and abs(err) < 5.0
+    # est and truth are printed to 4 decimals: recomputing the error from them is good to ±1e-4/truth
+    assert err == pytest.approx(100 * (est - truth) / truth, abs=100 * 1e-4 / truth + 0.01)
+    assert abs(err) < 5.0
     assert rows["rest_force"][1] == "—"
+
+
+def test_replay_follows_the_friction_reopen_of_a_sliding(tmp_path: Path) -> None:
+    """A sliding re-opens P_μμ (estimator.reopen_friction_on_sliding): the loop says so in its
+    events, the replay does the same at the same cycle (μ̂ bit-exact), and a replay with the
+    re-open switched off gives another μ̂, so the replay's re-open is what makes it exact."""
+    path = tmp_path / "slide.mcap"
+    run = ["run", "--object", "sponge", "--actions", "tap,sliding", "--sliding-s", "0.5"]
+    run += ["--pace", "flat-out", "--seed", "2", "--config", str(relaxed_config(tmp_path / "cfg"))]
+    assert main([*run, "--record", str(path)]) == 0
+    rec = load(path)
+    reopened = [e for e in rec.events if e["action"] == "estimator" and "μ re-opened" in e["what"]]
+    assert len(reopened) == 1, rec.events
+    res = replay(rec)
+    assert res.incomplete == ""
+    assert res.max_abs_diff["mu"] == 0.0
+    off = load_config(overrides={**HEARTBEAT, "estimator": {"reopen_friction_on_sliding": False}})
+    assert replay(rec, off, "off").max_abs_diff["mu"] > 1e-6

@@ -241,6 +241,9 @@ class EstimatorConfig:
     # a prior of this relative std (realtime.trial.rebase); the paper's scenarios have no search.
     rebase_on_surface: bool = True
     rebase_kappa_std: float = 0.5
+    # When a sliding starts: P_μμ back to p_xi0[4], so μ̂ follows the sliding's friction at once
+    # rather than after seconds (DualEKF.reopen_friction: stiction leaves μ̂ and P_μμ off).
+    reopen_friction_on_sliding: bool = True
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,8 @@ would not move the force at all."""
 
 from __future__ import annotations
 
+from collections import deque
+
 from hman_driver.config.schema import SurfaceSearchConfig
 from hman_driver.robot import RobotState
 
@@ -18,6 +20,10 @@ from .base import Action, ActionError, Context, Setpoint
 
 _AVERAGE_S = 0.05  # each point is the mean over 50 ms once the hold has settled
 SETTLED_M_PER_S = 0.5e-3
+# The creep rate is the position change over this window, not the instantaneous v⊥: at 1 kHz one
+# encoder step per cycle is ~1 mm/s, so a creep of 1-2 mm/s reads 0 on some cycles and would pass
+# a 0.5 mm/s test on v⊥ (a viscous foam then probes 3x too stiff).
+SETTLE_WINDOW_S = 0.1
 MAX_HOLD_S = 3.0
 
 
@@ -41,7 +47,19 @@ class SurfaceSearch(Action):
         self.n = 0
         self.force = force
         self.t_avg: float | None = None  # when the averaging window began (after settling)
+        self._recent: deque[tuple[float, float]] = deque()  # (t, x⊥) over the last SETTLE_WINDOW_S
         self._phase(t, ctx, phase)
+
+    def _creep(self, t: float, x: float) -> float:
+        """|Δx⊥|/Δt over the last ``SETTLE_WINDOW_S`` (inf until the window is full)."""
+        recent = self._recent
+        recent.append((t, x))
+        while len(recent) > 1 and recent[1][0] <= t - SETTLE_WINDOW_S:
+            recent.popleft()
+        t_old, x_old = recent[0]
+        if t - t_old < SETTLE_WINDOW_S - 1e-9:
+            return float("inf")
+        return abs(x - x_old) / (t - t_old)
 
     def _hold(self, t: float, st: RobotState) -> bool:
         """Hold until settled (slow, force near the command) or ``MAX_HOLD_S``, then average
@@ -49,9 +67,8 @@ class SurfaceSearch(Action):
         creeps in for a second or more (time constant (KD + d)/κ); a stiff one rings for ~0.1 s."""
         tau = t - self.t_phase
         if self.t_avg is None:
-            settled = (
-                abs(st.v_normal) < SETTLED_M_PER_S and abs(st.force_normal - self.force) < 0.1 * self.force
-            )
+            creep = self._creep(t, st.x_normal)
+            settled = creep < SETTLED_M_PER_S and abs(st.force_normal - self.force) < 0.1 * self.force
             if (tau >= self.cfg.probe_hold_s and settled) or tau >= MAX_HOLD_S:
                 self.t_avg = t
             return False
