@@ -45,6 +45,17 @@ def test_a_command_imports_only_its_own_module() -> None:
         assert heavy not in out, out
 
 
+def test_the_emulator_does_not_import_scipy() -> None:
+    """The plant's one root (Hunt–Crossley x, once per object) is solved without scipy.optimize,
+    whose import is most of an `hman sim` start (physics/contact.py says why)."""
+    code = (
+        "import sys, sim_backend; from sim_backend.physics import hunt_crossley_x; hunt_crossley_x(0.3); "
+        "print(sorted(m for m in sys.modules if m.startswith('scipy')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out
+
+
 def test_unknown_command_exits_2_naming_the_choices(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as e:
         main(["nonsense"])

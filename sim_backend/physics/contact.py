@@ -24,8 +24,6 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
-from scipy.optimize import brentq
-
 
 @dataclass(frozen=True)
 class SurfaceParams:
@@ -67,11 +65,30 @@ def _hc_residual(u: float, e: float) -> float:
     return x - math.log1p(x) + ex - u
 
 
+def _bisect(f, lo: float, hi: float, e: float) -> float:  # type: ignore[no-untyped-def]
+    """The root of ``f(·, e)`` in ``[lo, hi]`` (``f(lo) > 0 > f(hi)``), to the last float.
+
+    Bisection rather than ``scipy.optimize.brentq``: this is the only root the emulator solves
+    (once per object), and importing scipy.optimize is 60 % of ``import sim_backend`` (0.3 s
+    here, 5-10 s under the vcan VM's TCG, at every ``hman sim`` start). ~60 halvings of a
+    bracket of width ≤ 1/e + 2 reach the spacing of the floats; the tests compare the result
+    with brentq (``hunt_crossley_rebound_ratio`` still uses it)."""
+    for _ in range(2000):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:  # no float left between them
+            break
+        if f(mid, e) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
 @lru_cache(maxsize=1024)
 def hunt_crossley_x(e: float) -> float:
     """The dimensionless Hunt–Crossley damping ``x = λ v_in / κ`` that rebounds with ratio ``e``.
 
-    Solves ``x − ln(1 + x) = −e·x − ln(1 − e·x)`` on ``(0, 1/e)`` with Brent's method (cached: it
+    Solves ``x − ln(1 + x) = −e·x − ln(1 − e·x)`` on ``(0, 1/e)`` by bisection (cached: it
     depends on ``e`` only).
     """
     if not 0.0 < e < 1.0:
@@ -81,7 +98,7 @@ def hunt_crossley_x(e: float) -> float:
     u_lo = -math.log1p(-e * x_lo)
     # At u = 1/e + 2 the residual is below 1/e − (1/e + 2) + 1 < 0 (x − ln(1+x) ≤ x ≤ 1/e).
     u_hi = 1.0 / e + 2.0
-    u = brentq(_hc_residual, u_lo, u_hi, args=(e,), xtol=1e-15, rtol=1e-15, maxiter=200)
+    u = _bisect(_hc_residual, u_lo, u_hi, e)
     return -math.expm1(-u) / e
 
 
@@ -97,6 +114,8 @@ def hunt_crossley_rebound_ratio(x: float) -> float:
 
     Used by the tests as an independent check of the solver.
     """
+    from scipy.optimize import brentq  # test-side check of _bisect; not imported by the emulator
+
     if not x > 0:
         raise ValueError("x > 0")
     target = x - math.log1p(x)
