@@ -134,6 +134,7 @@ class VcanHarness:
         argv = vm.pytest_argv(sys.executable, cfg.rootpath, cfg.inipath, [i.nodeid for i in items], extra)
         job = vm.job_script(cfg.rootpath, argv, vm.guest_env(sys.executable), f"{len(items)} test(s)")
         started = time.monotonic()
+        vm.precompile(cfg.rootpath)
         try:
             result = vm.run(job, self._say)
         except vm.VmUnavailable as exc:

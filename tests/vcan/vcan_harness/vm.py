@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import queue
+import re
 import shlex
 import shutil
 import subprocess
@@ -216,6 +217,21 @@ def guest_env(python: str) -> dict[str, str]:
     )
     env.setdefault("LANG", "C.UTF-8")
     return env
+
+
+# The checkout's own code; the venv's site-packages were byte-compiled by pip at install time.
+_SKIP_DIRS = re.compile(r"[/\\](\.venv|\.git|build|dist|recordings|node_modules)([/\\]|$)")
+
+
+def precompile(root: Path) -> bool:
+    """Byte-compile the checkout's modules on the host (``__pycache__`` next to them, about a
+    second) before the guest boots. The guest sees the checkout through its overlay; without this
+    its first process compiles every module of the stack under TCG, 10-40x slower than here (and
+    CI's clean clone has no ``.pyc`` at all). Timestamp-checked, so an edited file is recompiled
+    as usual. False if some file did not compile (the guest then reports the error itself)."""
+    import compileall
+
+    return bool(compileall.compile_dir(str(root), quiet=1, workers=0, rx=_SKIP_DIRS))
 
 
 def job_script(cwd: Path, argv: Sequence[str], env: dict[str, str], label: str) -> str:
