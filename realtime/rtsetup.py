@@ -18,6 +18,12 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 class RtReport:
     applied: list[str] = field(default_factory=list)
     refused: list[str] = field(default_factory=list)
+    # What apply() changed, for release() to put back. The affinity matters beyond the loop:
+    # every process started afterwards inherits it (a QEMU VM started by the same test session
+    # ran its two vCPUs on the one core the trial had pinned).
+    previous_affinity: set[int] | None = None
+    previous_policy: tuple[int, int] | None = None  # (policy, priority)
+    memory_locked: bool = False
 
     def lines(self) -> list[str]:
         return [f"rt: {a}" for a in self.applied] + [f"rt: refused: {r}" for r in self.refused]
@@ -30,13 +36,17 @@ def apply(priority: int = 80, cpu: int | None = None, lock_memory: bool = True) 
     if hasattr(os, "sched_setaffinity") and ncpu > 1:
         target = (ncpu - 1) if cpu is None else cpu
         try:
+            before = os.sched_getaffinity(0)
             os.sched_setaffinity(0, {target})
+            rep.previous_affinity = before
             rep.applied.append(f"pinned to CPU {target} of {ncpu}")
         except OSError as exc:
             rep.refused.append(f"CPU affinity {target}: {exc.strerror}")
     if priority > 0 and hasattr(os, "sched_setscheduler"):
         try:
+            before_policy = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            rep.previous_policy = before_policy
             rep.applied.append(f"SCHED_FIFO priority {priority}")
         except (OSError, PermissionError) as exc:
             rep.refused.append(
@@ -46,6 +56,7 @@ def apply(priority: int = 80, cpu: int | None = None, lock_memory: bool = True) 
         try:
             libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
             if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+                rep.memory_locked = True
                 rep.applied.append("memory locked (mlockall)")
             else:
                 rep.refused.append(
@@ -73,9 +84,23 @@ def resume_gc() -> None:
     gc.unfreeze()
 
 
-def release() -> None:
-    """Undo the process-wide parts that would hurt the rest of the program (gc, SCHED_FIFO)."""
+def release(report: RtReport | None = None) -> None:
+    """Undo the measures: the gc always; with ``report`` (what :func:`apply` returned) the CPU
+    affinity, scheduling policy and memory lock as they were before, else SCHED_OTHER."""
     resume_gc()
     if hasattr(os, "sched_setscheduler"):
+        policy, prio = (os.SCHED_OTHER, 0)
+        if report is not None and report.previous_policy is not None:
+            policy, prio = report.previous_policy
+        if report is None or report.previous_policy is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, policy, os.sched_param(prio))
+    if report is None:
+        return
+    if report.previous_affinity is not None:
         with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setaffinity(0, report.previous_affinity)
+    if report.memory_locked:
+        with contextlib.suppress(OSError):
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            libc.munlockall()

@@ -308,7 +308,7 @@ class Trial:
             with contextlib.suppress(Exception):
                 robot.write(Command())
             if rt is not None:
-                rtsetup.release()
+                rtsetup.release(rt)  # affinity, policy, memory lock as they were
             else:
                 rtsetup.resume_gc()
             if self.status is not None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from hman_driver.config import load_config
@@ -32,7 +34,10 @@ def run(pace: str) -> np.ndarray:
 
 
 def test_realtime_and_flat_out_give_the_same_series() -> None:
+    affinity = os.sched_getaffinity(0)
     a, b = run("flat-out"), run("realtime")
+    # the real-time run pinned the loop to one CPU (loop.cpu) and gave it back afterwards
+    assert os.sched_getaffinity(0) == affinity
     assert a.shape == b.shape and a.shape[0] > 350
     cols = [i for name, i in INDEX.items() if name not in TIMING]
     np.testing.assert_array_equal(a[:, cols], b[:, cols])
