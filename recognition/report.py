@@ -98,9 +98,11 @@ def build_table(
     jobs: int = 1,
     cache: bool = True,
     warn: Callable[[str], None] | None = None,
+    progress: Callable[[int, int, int], None] | None = None,
 ) -> FeatureTable:
     """The feature table of every recording under ``folder``; bad or unfinished files are left
-    out with ``warn("skipping <file>: <why>")``."""
+    out with ``warn("skipping <file>: <why>")``. ``progress(decoded, to_decode, from_cache)`` is
+    called before the first file is decoded and after each one (decoding is ~1 s a file)."""
     root = Path(folder)
     warn = warn or (lambda line: None)
     paths = dataset.recordings(root)
@@ -124,7 +126,12 @@ def build_table(
             entries[rel] = c
         else:
             todo.append(p)
-    for p, row, err in dataset.map_recordings(todo, trial_row, jobs):
+    from_cache = len(entries)
+    if progress is not None:
+        progress(0, len(todo), from_cache)
+    for done, (p, row, err) in enumerate(dataset.map_recordings(todo, trial_row, jobs), 1):
+        if progress is not None:
+            progress(done, len(todo), from_cache)
         st = p.stat()
         e: dict[str, Any] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns}
         if row is None:

@@ -124,7 +124,15 @@ def test_hman_recognise_prints_the_table(
     out, _ = tiny
     plots = tmp_path / "plots"
     assert main(["recognise", str(out), "--repeats", "3", "--gmm-repeats", "2", "--plot", str(plots)]) == 0
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
+    # progress on stderr: the start and the end of the decoding, every file accounted for
+    n = len(OBJECTS) * TRIALS
+    done = [ln for ln in captured.err.splitlines() if ln.startswith("hman recognise: decoded ")]
+    assert done[0].startswith("hman recognise: decoded 0/"), captured.err
+    last = done[-1].split()[3]  # "k/total"
+    k, total = (int(v) for v in last.split("/"))
+    assert k == total and total + int(done[-1].split("(")[1].split()[0]) >= n, captured.err
     for name in ("MP", "SF", "CSSF", "EMP1", "EMP2"):
         assert any(line.startswith(name) for line in text.splitlines()), text
     assert "98.18 ± 0.42" in text and "MP subsets" in text and "χ² top 4" in text

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 # recognition (scikit-learn, scipy.stats) is imported when this command runs, not at parser
 # build time: every `hman …` builds the whole parser, and the import would cost `hman sim`,
@@ -54,8 +55,24 @@ def run(args: argparse.Namespace) -> int:
     def warn(line: str) -> None:
         print(f"hman recognise: {line}", file=sys.stderr)
 
+    t0 = time.monotonic()
+    shown = [-1.0]
+
+    def progress(done: int, total: int, from_cache: int) -> None:
+        # a line at the start, every 10 s and at the end: decoding is ~1 s a file per worker
+        now = time.monotonic() - t0
+        if done in (0, total) or now - shown[0] >= 10.0:
+            shown[0] = now
+            print(
+                f"hman recognise: decoded {done}/{total} recordings ({from_cache} from the cache), {now:.0f} s",
+                file=sys.stderr,
+                flush=True,
+            )
+
     try:
-        table = report.build_table(args.dir, jobs=args.jobs, cache=not args.no_cache, warn=warn)
+        table = report.build_table(
+            args.dir, jobs=args.jobs, cache=not args.no_cache, warn=warn, progress=progress
+        )
     except FileNotFoundError as exc:
         print(f"hman recognise: {exc}", file=sys.stderr)
         return 2

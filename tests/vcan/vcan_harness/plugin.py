@@ -134,6 +134,10 @@ class VcanHarness:
         argv = vm.pytest_argv(sys.executable, cfg.rootpath, cfg.inipath, [i.nodeid for i in items], extra)
         job = vm.job_script(cfg.rootpath, argv, vm.guest_env(sys.executable), f"{len(items)} test(s)")
         started = time.monotonic()
+        pinned = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+        if pinned is not None and len(pinned) < min(2, os.cpu_count() or 1):
+            # QEMU inherits it: both vCPUs would share one core (a leaked real-time pin did this)
+            self._say(f"warning: this process is pinned to CPU {sorted(pinned)}; the VM inherits it and runs slower")
         vm.precompile(cfg.rootpath)
         try:
             result = vm.run(job, self._say)
