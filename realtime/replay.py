@@ -25,7 +25,7 @@ from recognition.recording import RESOLVED_CONFIG, Recording, RecordingError
 
 from .actions import ActionError, Context
 from .record import COLUMNS, INDEX, Series
-from .trial import dekf_params, rebase, summarize
+from .trial import dekf_params, rebase, reopens_friction, summarize
 
 ESTIMATES = ("f0", "kappa", "d", "mu")
 INPUTS = ("u_n", "u_t", "x_n", "x_t", "f_n", "drives_fresh")
@@ -102,7 +102,6 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
     dekf = DualEKF(params)
     contact_n = cfg.estimator.contact_force_n
     search_done_rebases = cfg.estimator.rebase_on_surface
-    reopen_friction = cfg.estimator.reopen_friction_on_sliding
     threshold = cfg.actions.surface_search.force_threshold_n
     # the command that acted over the period just ended was sent actuation_delay_cycles + 1 ago
     u_acting = collections.deque([(0.0, 0.0)] * (cfg.loop.actuation_delay_cycles + 1))
@@ -141,8 +140,7 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
             k
             and action[k] != action[k - 1]
             and 0 <= int(action[k]) < len(seq)
-            and seq[int(action[k])] == "sliding"
-            and reopen_friction
+            and reopens_friction(seq[int(action[k])], cfg)
         ):
             dekf.reopen_friction()
         u_act = u_acting[0]

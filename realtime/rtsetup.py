@@ -29,6 +29,10 @@ class RtReport:
         return [f"rt: {a}" for a in self.applied] + [f"rt: refused: {r}" for r in self.refused]
 
 
+def _libc() -> ctypes.CDLL:
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
 def apply(priority: int = 80, cpu: int | None = None, lock_memory: bool = True) -> RtReport:
     """Apply the measures to the calling thread/process. Never raises; see the report."""
     rep = RtReport()
@@ -54,8 +58,7 @@ def apply(priority: int = 80, cpu: int | None = None, lock_memory: bool = True) 
             )
     if lock_memory:
         try:
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            if _libc().mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
                 rep.memory_locked = True
                 rep.applied.append("memory locked (mlockall)")
             else:
@@ -88,13 +91,11 @@ def release(report: RtReport | None = None) -> None:
     """Undo the measures: the gc always; with ``report`` (what :func:`apply` returned) the CPU
     affinity, scheduling policy and memory lock as they were before, else SCHED_OTHER."""
     resume_gc()
-    if hasattr(os, "sched_setscheduler"):
-        policy, prio = (os.SCHED_OTHER, 0)
-        if report is not None and report.previous_policy is not None:
-            policy, prio = report.previous_policy
-        if report is None or report.previous_policy is not None:
-            with contextlib.suppress(OSError):
-                os.sched_setscheduler(0, policy, os.sched_param(prio))
+    # without a report nothing says what was there before: at least leave SCHED_FIFO
+    policy = (os.SCHED_OTHER, 0) if report is None else report.previous_policy
+    if policy is not None and hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy[0], os.sched_param(policy[1]))
     if report is None:
         return
     if report.previous_affinity is not None:
@@ -102,5 +103,4 @@ def release(report: RtReport | None = None) -> None:
             os.sched_setaffinity(0, report.previous_affinity)
     if report.memory_locked:
         with contextlib.suppress(OSError):
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-            libc.munlockall()
+            _libc().munlockall()

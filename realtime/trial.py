@@ -20,7 +20,7 @@ from hman_driver.config.schema import HManConfig
 from hman_driver.robot import Command, HMan
 
 from . import rtsetup
-from .actions import Action, ActionError, Context, SurfaceSearch, build
+from .actions import Action, ActionError, Context, Sliding, SurfaceSearch, build
 from .clock import Pace, Pacer
 from .controller import InteractionController, saturate
 from .record import Series
@@ -48,6 +48,12 @@ def dekf_params(cfg: HManConfig) -> DekfParams:
         friction_velocity_eps=e.friction_velocity_eps_m_per_s,
         bilateral=e.bilateral,
     )
+
+
+def reopens_friction(action_name: str, cfg: HManConfig) -> bool:
+    """Whether starting this action re-opens μ̂'s covariance (:meth:`DualEKF.reopen_friction`,
+    before the next step): the loop and ``hman replay`` both ask here, so they cannot differ."""
+    return action_name == Sliding.name and cfg.estimator.reopen_friction_on_sliding
 
 
 def rebase(dekf: DualEKF, params: DekfParams, ctx: Context, cfg: HManConfig) -> DualEKF:
@@ -291,7 +297,7 @@ class Trial:
                         break
                     action = self.actions[ai]
                     started = False
-                    if action.name == "sliding" and cfg.estimator.reopen_friction_on_sliding:
+                    if reopens_friction(action.name, cfg):
                         dekf.reopen_friction()
                         ctx.event(t, "estimator", f"μ re-opened for the sliding (μ̂ = {dekf.mu:.3f})")
                 if max_cycles is not None and n >= max_cycles:

@@ -102,7 +102,7 @@ def build_table(
 ) -> FeatureTable:
     """The feature table of every recording under ``folder``; bad or unfinished files are left
     out with ``warn("skipping <file>: <why>")``. ``progress(decoded, to_decode, from_cache)`` is
-    called before the first file is decoded and after each one (decoding is ~1 s a file)."""
+    called before the first file is decoded and after each one (decoding is ~2 s a file)."""
     root = Path(folder)
     warn = warn or (lambda line: None)
     paths = dataset.recordings(root)

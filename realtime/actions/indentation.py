@@ -7,8 +7,9 @@ and excites nothing), the same sine is commanded as a force between min_force_n 
 (force mode): the paper adjusts its trajectory "according to the allowed surface deformation",
 and on steel the allowed deformation is a few µm, below what position control can command.
 The paper's soft objects keep its trajectory. On a stiff object the force sine's ω is raised with
-√κ_probe (:func:`force_frequency`), so the indentation velocity clears the encoder's resolution. The approach moves quickly to 1 mm off the
-surface, then slowly in, so a stiff object is not struck."""
+√κ_probe (:func:`force_frequency`), so the indentation velocity clears the encoder's resolution.
+The approach moves quickly to 1 mm off the surface, then slowly in, so a stiff object is not
+struck."""
 
 from __future__ import annotations
 
@@ -76,7 +77,6 @@ class Indentation(Action):
     def begin(self, t: float, st: RobotState, ctx: Context) -> None:
         super().begin(t, st, ctx)
         self.scale = indentation_scale(self.cfg, ctx.kappa_probe)
-        self.omega = self.cfg.angular_frequency_rad_per_s
         if self.force_mode:
             self.omega = force_frequency(self.cfg, ctx.kappa_probe)
             ctx.event(
@@ -86,6 +86,8 @@ class Indentation(Action):
                 f"{self.cfg.min_force_n}–{self.cfg.max_force_n} N at {self.omega:.1f} rad/s "
                 "instead of the 2 cm position sine",
             )
+        else:
+            self.omega = self.cfg.angular_frequency_rad_per_s
         self.x_t = st.x_tangential
         self.a = st.x_normal
         self.standoff = ctx.surface() - STANDOFF_M

@@ -56,13 +56,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"hman recognise: {line}", file=sys.stderr)
 
     t0 = time.monotonic()
-    shown = [-1.0]
+    shown = -1.0
 
     def progress(done: int, total: int, from_cache: int) -> None:
-        # a line at the start, every 10 s and at the end: decoding is ~1 s a file per worker
+        # a line at the start, every 10 s and at the end: decoding is ~2 s a file per worker
+        nonlocal shown
         now = time.monotonic() - t0
-        if done in (0, total) or now - shown[0] >= 10.0:
-            shown[0] = now
+        if done in (0, total) or now - shown >= 10.0:
+            shown = now
             print(
                 f"hman recognise: decoded {done}/{total} recordings ({from_cache} from the cache), {now:.0f} s",
                 file=sys.stderr,
