@@ -33,7 +33,9 @@ def overrides(indentation_s: float | None, sets: list[str]) -> dict:
     if indentation_s is not None:
         ov = {"actions": {"indentation": {"duration_s": indentation_s}}}
     for item in sets:
-        path, _, value = item.partition("=")
+        path, sep, value = item.partition("=")
+        if not sep or not path:
+            raise SystemExit(f"bench_objects: --set {item!r}: expected KEY=VALUE, e.g. loop.spin_s=0.0004")
         node = ov
         *parents, leaf = path.split(".")
         for k in parents:
