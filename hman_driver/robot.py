@@ -178,8 +178,10 @@ class HMan:
         cfg = self.cfg
         self._start_notifier()
         self._start_master_heartbeat()  # before configure() arms the drives' consumers
-        eds = resolve(self.config_path, cfg.drives.eds_file)
-        self.drives = [Cia402Drive(self.network, node, cfg.drives, eds) for node in cfg.drives.nodes]
+        self.drives = [
+            Cia402Drive(self.network, node, cfg.drives, resolve(self.config_path, cfg.drives.eds_file_for(node)))
+            for node in cfg.drives.nodes
+        ]
         self.heartbeat = HeartbeatMonitor(self.node_ids, cfg.drives.heartbeat_timeout_s)
         for drive in self.drives:
             drive.configure()

@@ -75,9 +75,11 @@ class Emulator:
         self.plant = Plant(cfg.plant, self.surface, np.random.default_rng(plant_ss), bilateral=bilateral)
         self.kin = HManKinematics(cfg.kinematics, cfg.drives)
         self.network = canopen.Network(bus)  # no notifier: this class's thread dispatches
-        eds = resolve(config_path, cfg.drives.eds_file)
         self.drives = [
-            EmulatedDrive(self.network, node, cfg.drives, eds, boot=False) for node in cfg.drives.nodes
+            EmulatedDrive(
+                self.network, node, cfg.drives, resolve(config_path, cfg.drives.eds_file_for(node)), boot=False
+            )
+            for node in cfg.drives.nodes
         ]
         self.netft = EmulatedNetFt(cfg.force_sensor, cfg.plant, np.random.default_rng(sensor_ss), self._send)
         self.stats = EmulatorStats()

@@ -75,6 +75,7 @@ class DriveNodeConfig:
     name: str
     node_id: int
     motor_sign: Literal[1, -1] = 1  # +1 if the drive's positive direction is the model's +q
+    eds_file: str | None = None  # this drive's own EDS (relative to the config); None: drives.eds_file
 
     def __post_init__(self) -> None:
         if not 1 <= self.node_id <= 127:
@@ -104,6 +105,12 @@ class DrivesConfig:
     sdo_timeout_s: float = 0.5
     state_timeout_s: float = 1.0  # per 402 state transition
     pdos: tuple[PdoConfig, ...] = field(default_factory=lambda: DEFAULT_PDOS)
+
+    def eds_file_for(self, node: DriveNodeConfig) -> str:
+        """The EDS that describes ``node`` (its own ``eds_file``, else the drives' one), as written
+        in the config: resolve it with :func:`hman_driver.config.resolve`. The master and the
+        emulated drive both build the node's object dictionary from this one file."""
+        return node.eds_file if node.eds_file is not None else self.eds_file
 
     def __post_init__(self) -> None:
         ids = [n.node_id for n in self.nodes]

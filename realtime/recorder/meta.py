@@ -56,7 +56,8 @@ def config_attachments(
     effective config after command-line overrides (what ``hman replay`` reloads)."""
     main = Path(config_path) if config_path is not None else default_config_path()
     files: list[tuple[Path, str]] = [(main, "application/yaml")]
-    files.append((resolve(config_path, cfg.drives.eds_file), "text/plain"))
+    for node in cfg.drives.nodes:  # every EDS in use (a node may name its own)
+        files.append((resolve(config_path, cfg.drives.eds_file_for(node)), "text/plain"))
     if emulated:
         files.append((config_dir() / "objects.yaml", "application/yaml"))
     out: list[tuple[str, str, bytes]] = []
