@@ -34,16 +34,14 @@ drives:
     - {direction: tx, number: 2, transmission: event, objects: [0x6041],          # statusword
        inhibit_time_ms: 10.0, event_timer_ms: 100}
 
-force_sensor:                 # ATI Net F/T, CAN interface (manual 9620-05 section 15)
-  base_id: 0x680              # requests here, responses base+1..base+6; free of CiA 301 restricted ids
-  request: short              # short: 2 frames of int16 per sample; long: 4 frames of int32
-  counts_per_force: 1000.0    # short data, counts per N
-  counts_per_torque: 100000.0 # short data, counts per N·m
-  long_counts_per_force: 1000000.0
-  long_counts_per_torque: 1000000.0
+force_sensor:                 # ATI F/T on its NETCANOEM CAN board (manual 9610-05-1030)
+  base_id: 0x68               # 7-bit base: ids base << 4 | opcode = 0x680..0x68F, free of every COB-ID in use
+  calibration_slot: 0         # active calibration chosen at set-up (the echo is checked)
   normal_axis: "+z"           # sensor +z = the finger pushing into the object
   tangential_axis: "+x"
   response_timeout_s: 0.0008
+  setup_timeout_s: 0.1        # per set-up request (firmware, calibration, matrix rows, ...)
+  bias_samples: 32            # gauge vectors averaged at rest for the host-side bias
   bias_timeout_s: 0.2
 
 kinematics:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .codecs.netft import OP_GAUGES_B, OP_READ_GAUGES, REPLY_LENGTH, encode_request
 from .codecs.pdo import PdoCodec
 from .config.schema import HManConfig
 
@@ -100,12 +101,11 @@ def cycle_budget(cfg: HManConfig) -> BusBudget:
             if per == 0.0:
                 label += " (state changes only)"
         lines.append(BudgetLine(f"{label} × {n}", per * n, codec.size))
-    fs = cfg.force_sensor
-    lines.append(BudgetLine("Net F/T request", 1, 1))
-    if fs.request == "short":
-        lines.append(BudgetLine("Net F/T short data (base+5, base+6)", 2, 8))
-    else:
-        lines.append(BudgetLine("Net F/T long data (base+1..4)", 4, 8))
+    # ATI NETCANOEM read-gauges: the request carries no data; the replies are status + sg0, sg2,
+    # sg4 (opcode 0) and sg1, sg3, sg5 (opcode 1). Lengths from the codec's table.
+    lines.append(BudgetLine("force sensor read-gauges request (opcode 0)", 1, len(encode_request(OP_READ_GAUGES))))
+    lines.append(BudgetLine("force sensor gauges reply 1/2 (opcode 0)", 1, REPLY_LENGTH[OP_READ_GAUGES]))
+    lines.append(BudgetLine("force sensor gauges reply 2/2 (opcode 1)", 1, REPLY_LENGTH[OP_GAUGES_B]))
     d = cfg.drives
     lines.append(BudgetLine("drive heartbeats", n * period_ms / max(d.heartbeat_producer_ms, 1), 1))
     if d.master_heartbeat_ms > 0:

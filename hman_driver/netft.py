@@ -1,86 +1,237 @@
-"""ATI Net F/T client: requests, response assembly, sample-gap and status supervision.
+"""ATI F/T client (NETCANOEM board, manual 9610-05-1030): set-up sequence, gauge assembly, the
+host-side calibration and bias, status supervision.
 
-Frame-level only: the façade sends the request each cycle and feeds received frames here, so the
-1 kHz path has no thread hand-off. Decoding is :class:`hman_driver.codecs.netft.NetFtCodec`.
+Frame-level only: the façade owns the bus. At set-up it hands :meth:`NetFtClient.setup` an
+``exchange`` function (send one request, wait for its replies); in the cyclic phase it sends the
+read-gauges request each cycle and feeds the received frames to :meth:`NetFtClient.feed`, so the
+1 kHz path has no thread hand-off. Frames are decoded by :mod:`hman_driver.codecs.netft`.
 """
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .codecs.netft import (
-    OP_BIAS,
-    OP_LONG,
-    OP_SHORT,
-    STATUS_ERROR,
-    NetFtCodec,
+    FORCE_UNITS,
+    GAUGE_LIMIT,
+    LEGACY_COUNTS_PER_UNIT,
+    MATRIX_ROW_OPCODES,
+    OP_COUNTS_PER_UNIT,
+    OP_FIRMWARE,
+    OP_GAUGES_B,
+    OP_MATRIX_ROW,
+    OP_READ_GAUGES,
+    OP_SERIAL,
+    OP_SET_CALIBRATION,
+    OP_UNIT_CODES,
+    STATUS_ANY_ERROR,
+    TORQUE_UNITS,
+    UNIT_N,
+    UNIT_NM,
+    Calibration,
+    Firmware,
     Wrench,
+    can_id,
+    critical_conditions,
+    decode_counts,
+    decode_firmware,
+    decode_gauges,
+    decode_matrix_row,
+    decode_serial,
+    decode_units,
+    encode_request,
     status_conditions,
 )
 from .config.schema import ForceSensorConfig
+
+log = logging.getLogger(__name__)
+
+#: ``exchange(opcode, data, reply_opcodes)``: send one request, return its replies by opcode;
+#: raises TimeoutError if they do not all arrive.
+Exchange = Callable[[int, bytes, Sequence[int]], dict[int, bytes]]
+
+
+class SensorSetupError(RuntimeError):
+    """The sensor's set-up failed; ``str()`` names the sensor, the step and what was wrong."""
+
+
+@dataclass(frozen=True)
+class SensorInfo:
+    """What the set-up read from the board (reported by ``hman check`` and in recordings)."""
+
+    serial: str
+    firmware: Firmware
+    calibration_slot: int
+    counts_per_force: int
+    counts_per_torque: int
+    force_unit: str
+    torque_unit: str
+    units_from_sensor: bool  # False: firmware < 3.7, counts 1e6 and units assumed N / N·m
+
+    def lines(self) -> list[str]:
+        src = "" if self.units_from_sensor else " (firmware < 3.7: manual's default counts, units assumed)"
+        return [
+            f"serial {self.serial!r}, firmware {self.firmware}, calibration slot {self.calibration_slot}",
+            f"counts per unit: {self.counts_per_force} per {self.force_unit}, "
+            f"{self.counts_per_torque} per {self.torque_unit}{src}",
+        ]
+
+    def metadata(self) -> dict[str, str]:
+        return {
+            "force_sensor_serial": self.serial,
+            "force_sensor_firmware": str(self.firmware),
+            "force_sensor_calibration_slot": str(self.calibration_slot),
+            "force_sensor_counts_per_force": str(self.counts_per_force),
+            "force_sensor_counts_per_torque": str(self.counts_per_torque),
+            "force_sensor_units": f"{self.force_unit}, {self.torque_unit}"
+            + ("" if self.units_from_sensor else " (assumed: firmware < 3.7)"),
+        }
 
 
 @dataclass
 class NetFtStats:
     samples: int = 0
-    gaps: int = 0  # samples the counter says were skipped
-    bad_length: int = 0
-    error_status: int = 0
+    gaps: int = 0  # requests whose two replies did not both arrive before the next request
+    critical: int = 0  # samples with a critical status bit
+    saturated: int = 0  # samples with a gauge at ±32767
+    error_status: int = 0  # samples with the "any error" bit
     last_conditions: tuple[str, ...] = field(default_factory=tuple)
 
 
 class NetFtClient:
-    """Builds requests and assembles responses for one sensor."""
+    """One board at ``cfg.base_id``."""
 
     def __init__(self, cfg: ForceSensorConfig) -> None:
         self.cfg = cfg
-        self.codec = NetFtCodec(
-            cfg.base_id,
-            cfg.counts_per_force,
-            cfg.counts_per_torque,
-            cfg.long_counts_per_force,
-            cfg.long_counts_per_torque,
-        )
-        self.request_id = cfg.base_id
-        self.short = cfg.request == "short"
-        self.expected = self.codec.short_ids if self.short else self.codec.long_ids
-        self.request_payload = bytes([OP_SHORT if self.short else OP_LONG])
-        self.bias_payload = bytes([OP_BIAS])
+        self.base = cfg.base_id
+        self.request_id = can_id(self.base, OP_READ_GAUGES)
+        self.request_payload = encode_request(OP_READ_GAUGES)
+        self.calibration: Calibration | None = None
+        self.info: SensorInfo | None = None
+        self.bias = np.zeros(6)
         self.stats = NetFtStats()
-        self._parts: dict[int, bytes] = {}
-        self._last_sample: int | None = None
-        self._modulo = 1 << 16 if self.short else 1 << 32
+        self.replies: dict[int, bytes] = {}  # set-up replies by opcode (not gauges)
+        self.last_gauges: tuple[int, ...] | None = None
+        self.fault = ""  # why the last sample is unusable ("" = fine)
+        self._first: bytes | None = None
+        self._pending = False
 
+    def name(self) -> str:
+        return f"force sensor at base 0x{self.base:02X} (ids 0x{self.request_id:03X}-0x{self.request_id + 15:03X})"
+
+    # ------------------------------------------------------------------ set-up
+    def setup(self, exchange: Exchange) -> SensorInfo:
+        """After power-up or reset: firmware, active calibration (echo checked), the six matrix
+        rows, counts per unit and units (firmware >= 3.7), serial number."""
+        fw = decode_firmware(self._ask(exchange, "read firmware version", OP_FIRMWARE)[OP_FIRMWARE])
+        slot = self.cfg.calibration_slot
+        echo = self._ask(exchange, "set active calibration", OP_SET_CALIBRATION, slot)[OP_SET_CALIBRATION]
+        if echo[0] != slot:
+            raise SensorSetupError(
+                f"{self.name()}: set active calibration {slot} was echoed as {echo[0]}; expected the "
+                f"same slot (force_sensor.calibration_slot): is calibration {slot} loaded on the board?"
+            )
+        rows = []
+        for r in range(6):
+            rep = self._ask(exchange, f"read matrix row {r}", OP_MATRIX_ROW, r, MATRIX_ROW_OPCODES)
+            rows.append(decode_matrix_row(tuple(rep[op] for op in MATRIX_ROW_OPCODES)))  # type: ignore[arg-type]
+        if fw.at_least(3, 7):
+            cpf, cpt = decode_counts(
+                self._ask(exchange, "read counts per unit", OP_COUNTS_PER_UNIT)[OP_COUNTS_PER_UNIT]
+            )
+            fu, tu = decode_units(self._ask(exchange, "read unit codes", OP_UNIT_CODES)[OP_UNIT_CODES])
+            from_sensor = True
+        else:
+            cpf = cpt = LEGACY_COUNTS_PER_UNIT
+            fu, tu = UNIT_N, UNIT_NM
+            from_sensor = False
+            log.warning(
+                "%s: firmware %s has no counts-per-unit/unit-code requests (>= 3.7): using the manual's "
+                "%d counts per unit and assuming N and N·m",
+                self.name(),
+                fw,
+                LEGACY_COUNTS_PER_UNIT,
+            )
+        serial = decode_serial(self._ask(exchange, "read serial number", OP_SERIAL)[OP_SERIAL])
+        try:
+            self.calibration = Calibration(rows, cpf, cpt, fu, tu)
+        except ValueError as exc:
+            raise SensorSetupError(f"{self.name()}: calibration slot {slot}: {exc}") from None
+        self.info = SensorInfo(
+            serial, fw, slot, cpf, cpt, FORCE_UNITS[fu][0], TORQUE_UNITS[tu][0], from_sensor
+        )
+        return self.info
+
+    def _ask(
+        self,
+        exchange: Exchange,
+        what: str,
+        opcode: int,
+        argument: int | None = None,
+        replies: Sequence[int] | None = None,
+    ) -> dict[int, bytes]:
+        self.replies.clear()
+        try:
+            return exchange(opcode, encode_request(opcode, argument), replies or (opcode,))
+        except TimeoutError:
+            raise SensorSetupError(
+                f"{self.name()}: no answer to '{what}' (opcode 0x{opcode:X}) within "
+                f"{self.cfg.setup_timeout_s} s (force_sensor.setup_timeout_s): is the board at this base "
+                "and bit rate?"
+            ) from None
+
+    def set_bias(self, gauges: np.ndarray) -> None:
+        """The host-side bias: a gauge vector taken at rest (the board has no bias command)."""
+        self.bias = np.asarray(gauges, dtype=float).reshape(6)
+
+    # ------------------------------------------------------------------ cyclic
     def begin(self) -> None:
-        """Forget any partial response (called when a new request goes out)."""
-        self._parts.clear()
+        """A new read-gauges request goes out: forget any half of the previous reply."""
+        if self._pending:
+            self.stats.gaps += 1
+        self._pending = True
+        self._first = None
 
     def feed(self, can_id: int, data: bytes) -> Wrench | None:
-        """Take one response frame; returns the sample once all its frames arrived."""
-        if len(data) != 8:
-            self.stats.bad_length += 1
+        """Take one reply frame (its length already checked against REPLY_LENGTH); returns the
+        sample when the second gauge frame completes it."""
+        op = can_id & 0xF
+        if op == OP_READ_GAUGES:
+            self._first = bytes(data)
             return None
-        self._parts[can_id] = bytes(data)
-        if len(self._parts) < len(self.expected) or any(i not in self._parts for i in self.expected):
+        if op != OP_GAUGES_B:
+            self.replies[op] = bytes(data)
             return None
-        if self.short:
-            w = self.codec.decode_short(self._parts[self.expected[0]], self._parts[self.expected[1]])
-        else:
-            w = self.codec.decode_long(tuple(self._parts[i] for i in self.expected))  # type: ignore[arg-type]
-        self._parts.clear()
-        self._account(w)
-        return w
+        first, self._first = self._first, None
+        if first is None:  # second half without its first: a stale or foreign reply
+            return None
+        self._pending = False
+        status, sg = decode_gauges(first, data)
+        return self._sample(status, sg)
 
-    def _account(self, w: Wrench) -> None:
+    def _sample(self, status: int, sg: tuple[int, ...]) -> Wrench | None:
+        self.last_gauges = sg
         s = self.stats
-        s.samples += 1
-        if self._last_sample is not None:
-            gap = (w.sample - self._last_sample - 1) % self._modulo
-            # A counter that jumps backwards by a lot is a sensor restart, not a gap of ~65k.
-            if 0 < gap < self._modulo // 2:
-                s.gaps += gap
-        self._last_sample = w.sample
-        if w.status & STATUS_ERROR:
+        faults = []
+        crit = critical_conditions(status)
+        if crit:
+            s.critical += 1
+            faults.append(f"critical status {', '.join(crit)} (status word 0x{status:04X})")
+        sat = [f"sg{i}" for i, g in enumerate(sg) if g >= GAUGE_LIMIT or g <= -GAUGE_LIMIT]
+        if sat:
+            s.saturated += 1
+            faults.append(f"gauge {', '.join(sat)} saturated (±{GAUGE_LIMIT})")
+        if status & STATUS_ANY_ERROR:
             s.error_status += 1
-        if w.status:
-            s.last_conditions = status_conditions(w.status)
+        if status:
+            s.last_conditions = status_conditions(status)
+        self.fault = "; ".join(faults)
+        cal = self.calibration
+        if cal is None:  # not set up: gauges without a matrix are no wrench
+            return None
+        s.samples += 1
+        return cal.wrench(sg, self.bias, status, s.samples)

@@ -18,22 +18,24 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
 import canopen
+import numpy as np
 
 from .busload import BusBudget, check_budget
+from .canids import EMCY, HEARTBEAT, NETFT, SDO_RESPONSE, TPDO, Role, master_receive_table
 from .cia402 import Command as Cw
 from .cia402 import DriveState, decode_state
-from .codecs.netft import Wrench
+from .codecs.netft import REPLY_LENGTH, Wrench, can_id
 from .codecs.pdo import PdoCodec
 from .codecs.scaling import increments_to_rad, permille_to_torque, torque_to_permille
 from .config import HManConfig, load_config, resolve
 from .kinematics import HManKinematics
-from .netft import NetFtClient
+from .netft import NetFtClient, SensorSetupError
 from .transport import master_receive_ids, open_bus
 
 log = logging.getLogger(__name__)
@@ -58,6 +60,7 @@ class RobotState:
     drives_fresh: bool  # both drives' cyclic TPDOs arrived this cycle
     force_fresh: bool  # the force sample of this cycle arrived
     receive_time: float  # perf_counter when the last awaited frame arrived
+    sensor_fault: str = ""  # this cycle's sample has a critical status bit or a saturated gauge
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,8 +86,8 @@ class DriveLost(RuntimeError):
     """A drive's heartbeat stopped or it reported a fault."""
 
 
-# handler kinds for the id dispatch table
-_K_TPDO, _K_FT, _K_HB, _K_EMCY, _K_SDO = range(5)
+#: A received frame's handler: (CAN id, data, perf_counter time).
+Handler = Callable[[int, bytes, float], None]
 
 
 class HMan:
@@ -134,8 +137,10 @@ class HMan:
     def _build_codecs(self) -> None:
         cfg = self.cfg
         self.node_ids = [n.node_id for n in cfg.drives.nodes]
-        self._dispatch: dict[int, tuple[int, int, object]] = {}
+        self._dispatch: dict[int, Handler] = {}
         self._sync_tpdo_ids: set[int] = set()
+        self._got: set[int] = set()  # sync TPDO ids received this cycle
+        self._wrench: Wrench | None = None
         self._rpdo_sync: list[tuple[can.Message, PdoCodec, int]] = []
         self._rpdo_event: list[tuple[int, PdoCodec, int]] = []
         # latest per-drive values by object name
@@ -149,7 +154,6 @@ class HMan:
                 codec = PdoCodec(pdo.objects)
                 cob = pdo.cob_id_for(n)
                 if pdo.direction == "tx":
-                    self._dispatch[cob] = (_K_TPDO, d, codec)
                     if pdo.transmission == "sync":
                         self._sync_tpdo_ids.add(cob)
                 elif pdo.transmission == "sync":
@@ -157,11 +161,10 @@ class HMan:
                     self._rpdo_sync.append((msg, codec, d))
                 else:
                     self._rpdo_event.append((cob, codec, d))
-            self._dispatch[0x700 + n] = (_K_HB, d, None)
-            self._dispatch[0x080 + n] = (_K_EMCY, d, None)
-            self._dispatch[0x580 + n] = (_K_SDO, d, None)
-        for i in self.netft.expected:
-            self._dispatch[i] = (_K_FT, 0, None)
+        # One table of handlers keyed by CAN id, built from canids.master_receive_table: the
+        # kernel filters (transport.master_receive_ids) come from the same table.
+        for cid, role in master_receive_table(cfg).items():
+            self._dispatch[cid] = self._handler(role)
         self._controlword = [int(Cw.DISABLE_VOLTAGE)] * len(self.node_ids)
         rated = cfg.drives.rated_torque_nm
         self._rated = rated
@@ -194,6 +197,7 @@ class HMan:
                 drive.enable()
             self._controlword = [int(Cw.ENABLE_OPERATION)] * len(self.node_ids)
         self.begin_cyclic()
+        self.setup_force_sensor()
         if bias:
             self.bias_force_sensor()
         if zero:
@@ -236,31 +240,53 @@ class HMan:
         while self.bus.recv(timeout=0) is not None:
             pass
 
-    def bias_force_sensor(self, cycles: int = 5) -> Wrench:
-        """Send the bias command, then run a few zero-torque cycles and return the biased sample.
+    def setup_force_sensor(self) -> None:
+        """Read the sensor's calibration, counts per unit, units, serial and firmware (cyclic
+        phase: this thread owns the bus). Raises :class:`SensorSetupError` saying what failed."""
+        info = self.netft.setup(self._sensor_exchange)
+        for line in info.lines():
+            log.info("%s: %s", self.netft.name(), line)
 
-        Raises TimeoutError naming the sensor's base id if no sample arrives.
-        """
-        self.bus.send(
-            can.Message(
-                arbitration_id=self.netft.request_id,
-                data=self.netft.bias_payload,
-                is_extended_id=False,
-            )
-        )
-        last = None
-        for _ in range(cycles):
+    def _sensor_exchange(self, opcode: int, data: bytes, replies: Sequence[int]) -> dict[int, bytes]:
+        """Send one request to the sensor; other frames meanwhile go through the dispatch table."""
+        netft = self.netft
+        self.bus.send(can.Message(arbitration_id=can_id(netft.base, opcode), data=data, is_extended_id=False))
+        deadline = time.perf_counter() + self.cfg.force_sensor.setup_timeout_s
+        while not all(op in netft.replies for op in replies):
+            remaining = deadline - time.perf_counter()
+            msg = self.bus.recv(remaining) if remaining > 0 else None
+            if msg is None:
+                raise TimeoutError(f"sensor opcode 0x{opcode:X}")
+            self._handle(msg, time.perf_counter())
+        return {op: netft.replies[op] for op in replies}
+
+    def bias_force_sensor(self, samples: int | None = None) -> Wrench:
+        """Average ``force_sensor.bias_samples`` gauge vectors over zero-torque cycles at rest and
+        make that the host-side bias; returns the last sample with that bias applied.
+
+        Raises TimeoutError naming the sensor if samples do not arrive, SensorSetupError if one
+        has a critical status bit or a saturated gauge (a bias taken then would be wrong)."""
+        fs = self.cfg.force_sensor
+        want = samples or fs.bias_samples
+        gauges = []
+        for _ in range(want + 5):  # a few cycles of slack for a late reply
             self.sync()
-            st = self.read(time.perf_counter() + self.cfg.force_sensor.bias_timeout_s)
+            st = self.read(time.perf_counter() + fs.bias_timeout_s)
             self.write(Command())
-            if st.wrench is not None:
-                last = st.wrench
-        if last is None:
+            if st.force_fresh:
+                if st.sensor_fault:
+                    raise SensorSetupError(f"{self.netft.name()}: cannot bias: {st.sensor_fault}")
+                gauges.append(self.netft.last_gauges)
+            if len(gauges) == want:
+                break
+        if len(gauges) < want:
             raise TimeoutError(
-                f"force sensor at base id 0x{self.netft.request_id:03X}: no data within "
-                f"{self.cfg.force_sensor.bias_timeout_s} s after bias"
+                f"{self.netft.name()}: {len(gauges)} of {want} samples within "
+                f"{fs.bias_timeout_s} s each (force_sensor.bias_timeout_s) while biasing"
             )
-        return last
+        self.netft.set_bias(np.mean(np.asarray(gauges, dtype=float), axis=0))
+        assert self.netft.calibration is not None and self.netft.last_gauges is not None
+        return self.netft.calibration.wrench(self.netft.last_gauges, self.netft.bias)
 
     def zero_encoders(self) -> None:
         """Declare the current pose the home pose (x⊥ = x∥ = 0)."""
@@ -273,7 +299,7 @@ class HMan:
     def sync(self) -> None:
         """Start a cycle: SYNC, then the force request (the drives sample on SYNC)."""
         self.netft.begin()
-        self._got: set[int] = set()
+        self._got.clear()
         self._wrench = None
         self.bus.send(self._sync_msg)
         self.bus.send(self._ft_req)
@@ -328,44 +354,65 @@ class HMan:
             return
         # Remote and 29-bit frames are never ours, whatever their id's low bits: socketcan's
         # kernel filters drop them (transport.exact_filters), other backends may not.
-        entry = None if msg.is_remote_frame or msg.is_extended_id else self._dispatch.get(msg.arbitration_id)
-        if entry is None:
+        handler = None if msg.is_remote_frame or msg.is_extended_id else self._dispatch.get(msg.arbitration_id)
+        if handler is None:
             stats.unknown_id += 1
             return
-        kind, d, codec = entry
-        data = msg.data
-        if kind == _K_TPDO:
-            if len(data) != codec.size:  # type: ignore[union-attr]
-                self._bad_length(
-                    msg.arbitration_id, len(data), codec.size, f"TPDO of node {self.node_ids[d]}"
-                )  # type: ignore[union-attr]
-                return
-            vals = self._values[d]
-            for name, v in zip(codec.names, codec.unpack(data), strict=True):  # type: ignore[union-attr]
-                vals[name] = v
-            self._got.add(msg.arbitration_id)
-        elif kind == _K_FT:
-            if len(data) != 8:
-                self._bad_length(msg.arbitration_id, len(data), 8, "Net F/T response")
-                return
-            w = self.netft.feed(msg.arbitration_id, data)
-            if w is not None:
-                self._wrench = w
-        elif kind == _K_HB:
-            if len(data) != 1:
-                self._bad_length(msg.arbitration_id, len(data), 1, f"heartbeat of node {self.node_ids[d]}")
-                return
-            if hasattr(self, "heartbeat"):
-                self.heartbeat.feed(msg.arbitration_id, data, now)
-        elif kind == _K_EMCY:
-            from .emcy import decode_emcy
+        handler(msg.arbitration_id, msg.data, now)
 
-            e = decode_emcy(self.node_ids[d], bytes(data))
-            if e.malformed:
-                self._bad_length(msg.arbitration_id, len(data), 8, f"EMCY of node {self.node_ids[d]}")
-                return
-            self.events.append((now, "emcy", str(e)))
-        # _K_SDO in the cyclic phase: a late answer to a timed-out request; ignore.
+    def _handler(self, role: Role) -> Handler:
+        """The handler of one received id (what it is: :class:`hman_driver.canids.Role`)."""
+        if role.kind == TPDO:
+            codec = PdoCodec(self.cfg.drives.pdos[role.pdo].objects)
+            vals, got, size, names, unpack = self._values[role.index], self._got, codec.size, codec.names, codec.unpack
+
+            def tpdo(cid: int, data: bytes, now: float) -> None:
+                if len(data) != size:
+                    self._bad_length(cid, len(data), size, role.what)
+                    return
+                for name, v in zip(names, unpack(data), strict=True):
+                    vals[name] = v
+                got.add(cid)
+
+            return tpdo
+        if role.kind == NETFT:
+            expected = REPLY_LENGTH[role.index]
+
+            def netft(cid: int, data: bytes, now: float) -> None:
+                if len(data) != expected:
+                    self._bad_length(cid, len(data), expected, role.what)
+                    return
+                w = self.netft.feed(cid, data)
+                if w is not None:
+                    self._wrench = w
+
+            return netft
+        if role.kind == HEARTBEAT:
+
+            def heartbeat(cid: int, data: bytes, now: float) -> None:
+                if len(data) != 1:
+                    self._bad_length(cid, len(data), 1, role.what)
+                elif hasattr(self, "heartbeat"):
+                    self.heartbeat.feed(cid, data, now)
+
+            return heartbeat
+        if role.kind == EMCY:
+            node = self.node_ids[role.index]
+
+            def emcy(cid: int, data: bytes, now: float) -> None:
+                from .emcy import decode_emcy
+
+                e = decode_emcy(node, bytes(data))
+                if e.malformed:
+                    self._bad_length(cid, len(data), 8, role.what)
+                    return
+                self.events.append((now, "emcy", str(e)))
+
+            return emcy
+        if role.kind == SDO_RESPONSE:
+            # In the cyclic phase: a late answer to a timed-out request; ignore.
+            return lambda cid, data, now: None
+        raise ValueError(f"no handler for {role}")
 
     def _bad_length(self, can_id: int, got: int, expected: int, what: str) -> None:
         n = self.stats.bad_length.get(can_id, 0) + 1
@@ -420,6 +467,7 @@ class HMan:
             drives_fresh=drives_fresh,
             force_fresh=force_fresh,
             receive_time=t_last,
+            sensor_fault=self.netft.fault if force_fresh else "",
         )
         self.cycle += 1
         return st

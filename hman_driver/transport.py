@@ -13,6 +13,7 @@ from typing import Any
 
 import can
 
+from .canids import master_receive_table
 from .config.schema import CanConfig, HManConfig
 
 CAN_SFF_MASK = 0x7FF
@@ -83,13 +84,6 @@ def open_bus(
 
 
 def master_receive_ids(cfg: HManConfig) -> list[int]:
-    """Every id the master (driver side) listens to: TPDOs, SDO responses, EMCY and heartbeats of
-    both drives, and the force sensor's responses."""
-    ids: list[int] = []
-    for node in cfg.drives.nodes:
-        n = node.node_id
-        ids += [0x080 + n, 0x580 + n, 0x700 + n]
-        ids += [p.cob_id_for(n) for p in cfg.drives.pdos if p.direction == "tx"]
-    base = cfg.force_sensor.base_id
-    ids += [base + k for k in range(1, 7)]
-    return sorted(set(ids))
+    """Every id the master (driver side) listens to: the keys of
+    :func:`hman_driver.canids.master_receive_table`, which the robot's dispatch table uses too."""
+    return sorted(master_receive_table(cfg))

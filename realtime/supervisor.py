@@ -27,6 +27,8 @@ class Supervisor:
         cfg = self.cfg
         if lost:
             raise SafetyStop(f"heartbeat lost from node(s) {', '.join(map(str, lost))}")
+        if st.sensor_fault:  # a critical status bit or a saturated gauge: the wrench is not valid
+            raise SafetyStop(f"force sensor fault: {st.sensor_fault}")
         if st.drives_fresh and st.force_fresh:
             self.missed = 0
         else:

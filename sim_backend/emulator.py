@@ -1,4 +1,4 @@
-"""The emulated HMan: two CiA 402 drives and the Net F/T answering on any python-can bus, with
+"""The emulated HMan: two CiA 402 drives and the ATI F/T sensor answering on any python-can bus, with
 the plant physics advanced in lockstep with SYNC.
 
 One thread receives every frame and handles it in arrival order, so a run is a pure function of
@@ -19,6 +19,7 @@ import can
 import canopen
 import numpy as np
 
+from hman_driver.codecs.netft import sensor_ids
 from hman_driver.config import HManConfig, ObjectConfig, load_config, load_objects, resolve
 from hman_driver.kinematics import HManKinematics
 
@@ -85,8 +86,7 @@ class Emulator:
         self.stats = EmulatorStats()
         self.sim_time = 0.0
         self._sync_id = cfg.can.sync_cob_id
-        self._ft_id = cfg.force_sensor.base_id
-        self._ft_response_ids = set(range(self._ft_id + 1, self._ft_id + 7))
+        self._ft_ids = sensor_ids(cfg.force_sensor.base_id)  # base << 4 | opcode, all 16
         # Everything the canopen LocalNodes answer (NMT, SDO requests); the rest is foreign.
         self._canopen_ids = {0x000} | {0x600 + n.node_id for n in cfg.drives.nodes}
         self._booted = False
@@ -131,17 +131,15 @@ class Emulator:
             with self._lock:
                 if cid == self._sync_id:
                     self._on_sync()
-                elif cid == self._ft_id:
-                    if not self.netft.on_request(
-                        data, self.plant.state.f_normal, self.plant.state.f_tangential
+                elif cid in self._ft_ids:
+                    if not self.netft.on_frame(
+                        cid & 0xF, data, self.plant.state.f_normal, self.plant.state.f_tangential
                     ):
                         stats.bad_length += 1
                 elif self._drive_frame(cid, data, msg.timestamp):
                     pass
                 elif cid in self._canopen_ids:
                     self.network.notify(cid, bytearray(data), msg.timestamp)
-                elif cid in self._ft_response_ids:
-                    pass  # another sensor's answer or our own echo
                 else:
                     stats.unknown_id += 1
         except Exception:  # a malformed frame must never stop the emulator
@@ -244,6 +242,11 @@ class Emulator:
         """Make drive ``node_id`` fault (EMCY + FAULT state), as an over-current would."""
         with self._lock:
             self._drive(node_id).inject_fault(error_code)
+
+    def raise_sensor_status(self, bit: int) -> None:
+        """Make the force sensor report status bit ``bit`` in every reply from now on."""
+        with self._lock:
+            self.netft.raise_status(bit)
 
     def silence_drive(self, node_id: int, silent: bool = True) -> None:
         """Stop (or resume) all frames from drive ``node_id``, as a cut cable would."""

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hman_driver.codecs.netft import NetFtCodec, Wrench, status_conditions
+from hman_driver.codecs.netft import Wrench
 from hman_driver.codecs.objects import OBJECTS
 from hman_driver.codecs.pdo import PdoCodec, decode_mapping_entry
 from hman_driver.codecs.scaling import (
@@ -79,38 +79,6 @@ def test_encoder_wraps_like_an_int32_counter() -> None:
     turns = 2**31 / per_rev + 0.5
     inc = rad_to_increments(turns * 2 * math.pi, per_rev)
     assert -(2**31) <= inc < 0
-
-
-wrench_values = st.floats(-30.0, 30.0, allow_nan=False)
-torque_values = st.floats(-0.3, 0.3, allow_nan=False)
-
-
-@given(wrench_values, wrench_values, wrench_values, torque_values, torque_values, torque_values, st.integers(0, 0xFFFF), st.integers(0, 0xFFFF))
-def test_netft_short_round_trip(fx, fy, fz, tx, ty, tz, status, sample) -> None:  # type: ignore[no-untyped-def]
-    c = NetFtCodec(0x680, 1000.0, 100000.0)
-    w = Wrench(fx, fy, fz, tx, ty, tz, status, sample)
-    a, b = c.encode_short(w)
-    assert len(a) == len(b) == 8
-    d = c.decode_short(a, b)
-    for got, want, step in ((d.fx, fx, 1e-3), (d.fy, fy, 1e-3), (d.fz, fz, 1e-3), (d.tx, tx, 1e-5), (d.ty, ty, 1e-5), (d.tz, tz, 1e-5)):
-        assert abs(got - want) <= step / 2 + 1e-12
-    assert (d.status, d.sample) == (status, sample)
-
-
-@given(wrench_values, wrench_values, wrench_values, st.integers(0, 2**32 - 1))
-def test_netft_long_round_trip(fx, fy, fz, sample) -> None:  # type: ignore[no-untyped-def]
-    c = NetFtCodec(0x680, 1000.0, 100000.0)
-    w = Wrench(fx, fy, fz, 0.01, -0.02, 0.03, 0x8004, sample)
-    d = c.decode_long(c.encode_long(w))
-    assert abs(d.fz - fz) <= 0.5e-6 + 1e-12 and d.sample == sample and d.status == 0x8004
-
-
-def test_netft_saturation_and_status_names() -> None:
-    c = NetFtCodec(0x680, 1000.0, 100000.0)
-    assert c.saturated(Wrench(40.0, 0, 0, 0, 0, 0))
-    assert not c.saturated(Wrench(30.0, 0, 0, 0, 0, 0))
-    assert status_conditions(0x8004) == ("gauge_saturated", "error")
-    assert c.short_ids == (0x685, 0x686) and c.long_ids == (0x681, 0x682, 0x683, 0x684)
 
 
 def test_wrench_signed_axis() -> None:

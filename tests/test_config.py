@@ -73,9 +73,9 @@ def test_master_supervision_settings_checked(tmp_path: Path, text: str, what: st
 
 
 def test_literal_choices_listed(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="'short'") as e:
-        load_config(write(tmp_path, "force_sensor: {request: medium}\n"))
-    assert e.value.key == "force_sensor.request"
+    with pytest.raises(ConfigError, match="'-z'") as e:
+        load_config(write(tmp_path, "force_sensor: {normal_axis: '+w'}\n"))
+    assert e.value.key == "force_sensor.normal_axis"
 
 
 def test_missing_file_and_bad_yaml(tmp_path: Path) -> None:

@@ -1,7 +1,7 @@
 """config/hman.dbc agrees with the stack: every message, both directions.
 
 Frames are made by the code that makes them on the bus (hman_driver.codecs for PDOs and the
-Net F/T, canopen's producers for NMT, SYNC and EMCY, the emulated drive's one-byte heartbeat),
+ATI board, canopen's producers for NMT, SYNC and EMCY, the emulated drive's one-byte heartbeat),
 decoded with cantools and compared with the values that went in and with the stack's own
 decoding (tests/vcan/hman_dbc.py); then cantools encodes and the stack decodes. The set of DBC
 messages must be exactly the configured traffic, so a new PDO in config/hman.yaml without a DBC
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import random
+import struct
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -23,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "vcan"))
 
 from hman_dbc import dbc_decode, load_dbc, mismatches, reference_decoders
 
-from hman_driver.codecs.netft import OP_BIAS, OP_LONG, OP_SHORT, NetFtCodec, Wrench
+from hman_driver.codecs import netft as ft
 from hman_driver.codecs.objects import spec
 from hman_driver.codecs.pdo import PdoCodec
 from hman_driver.codecs.scaling import rad_to_increments, torque_to_permille
@@ -84,17 +85,6 @@ def _emcy(cob: int, code: int, register: int, vendor: bytes) -> bytes:
     return _canopen_frame(send)
 
 
-def _ft_codec() -> NetFtCodec:
-    fs = CFG.force_sensor
-    return NetFtCodec(
-        fs.base_id,
-        fs.counts_per_force,
-        fs.counts_per_torque,
-        fs.long_counts_per_force,
-        fs.long_counts_per_torque,
-    )
-
-
 def _int(rng: random.Random, fmt: str) -> int:
     bits = 8 * spec_size(fmt)
     if fmt.islower():
@@ -112,7 +102,6 @@ def stack_frames(can_id: int, rng: random.Random) -> Iterator[tuple[bytes, dict[
     drives = CFG.drives
     inc, rated = drives.encoder_increments_per_rev, drives.rated_torque_nm
     fs = CFG.force_sensor
-    ft = _ft_codec()
     nodes = {n.node_id: n for n in drives.nodes}
     if can_id == 0x000:
         for cs in (0x01, 0x02, 0x80, 0x81, 0x82):
@@ -172,36 +161,58 @@ def stack_frames(can_id: int, rng: random.Random) -> Iterator[tuple[bytes, dict[
                 assert wire_raws == raws  # the SI round trip is exact on the counts
                 yield codec.pack(*wire_raws), values
             return
-    if can_id == fs.base_id:
-        for op in (OP_LONG, OP_SHORT, OP_BIAS):
-            yield bytes([op]), {"opcode": op}
-        return
-    wrenches = [
-        Wrench(0, 0, 0, 0, 0, 0, 0, 0),
-        Wrench(-32.768, -32.768, -32.768, -0.32768, -0.32768, -0.32768, 0xFFFF, 0xFFFF),
-        Wrench(32.767, 32.767, 32.767, 0.32767, 0.32767, 0.32767, 0x8004, 1),
-    ]
-    for _ in range(N_RANDOM):
-        f = [rng.randint(-32768, 32767) / fs.counts_per_force for _ in range(3)]
-        t = [rng.randint(-32768, 32767) / fs.counts_per_torque for _ in range(3)]
-        wrenches.append(Wrench(*f, *t, rng.getrandbits(16), rng.getrandbits(16)))
-    for w in wrenches:
-        if can_id in ft.short_ids:
-            xy, z = ft.encode_short(w)
-            if can_id == ft.short_ids[0]:
-                yield xy, {"Fx": w.fx, "Tx": w.tx, "Fy": w.fy, "Ty": w.ty}
+    yield from sensor_frames(fs.base_id, can_id, rng)
+
+
+def sensor_frames(base: int, can_id: int, rng: random.Random) -> Iterator[tuple[bytes, dict[str, float]]]:
+    """The ATI board's frames from the codec's encoders (replies; requests without a reply)."""
+    op = can_id - (base << 4)
+    gauges = [(0, [0] * 6), (0xFFFF, [-32768] * 6), (0x8002, [32767, -32767, 1, -1, 256, -256])]
+    gauges += [(rng.getrandbits(16), [rng.randint(-32768, 32767) for _ in range(6)]) for _ in range(N_RANDOM)]
+    if op in (ft.OP_READ_GAUGES, ft.OP_GAUGES_B):
+        for status, sg in gauges:
+            a, b = ft.encode_gauges(status, sg)
+            if op == ft.OP_READ_GAUGES:
+                yield a, {"status": status, "sg0": sg[0], "sg2": sg[2], "sg4": sg[4]}
             else:
-                yield z, {"Fz": w.fz, "Tz": w.tz, "status": w.status, "sample": w.sample}
-        elif can_id in ft.long_ids:
-            k = ft.long_ids.index(can_id)
-            frame = ft.encode_long(w)[k]
-            if k == 0:
-                yield frame, {"status": w.status, "sample": w.sample}
-            else:
-                axis = "xyz"[k - 1]
-                yield frame, {f"F{axis}": getattr(w, f"f{axis}"), f"T{axis}": getattr(w, f"t{axis}")}
-        else:
-            raise AssertionError(f"no stack encoder for 0x{can_id:03X}")
+                yield b, {"sg1": sg[1], "sg3": sg[3], "sg5": sg[5]}
+    elif op in ft.MATRIX_ROW_OPCODES:
+        k = ft.MATRIX_ROW_OPCODES.index(op)
+        rows = [[0.0] * 6, [1.5, -2.0, 0.25, 1e-7, -3.0e6, 700.0]]
+        # float32-exact values, as the board sends
+        rows += [[float(struct.unpack(">f", struct.pack(">f", rng.uniform(-1e4, 1e4)))[0]) for _ in range(6)] for _ in range(N_RANDOM)]
+        for row in rows:
+            frame = ft.encode_matrix_row(row)[k]
+            yield frame, {f"sg{2 * k}_coefficient": row[2 * k], f"sg{2 * k + 1}_coefficient": row[2 * k + 1]}
+    elif op == ft.OP_SERIAL:
+        for serial in ("EMULATED", "FT12345", "A"):
+            frame = ft.encode_serial(serial)
+            yield frame, {"serial": int.from_bytes(frame, "big")}
+    elif op == ft.OP_SET_CALIBRATION:
+        for slot in range(16):
+            yield ft.encode_request(op, slot), {"slot": slot}
+    elif op == ft.OP_COUNTS_PER_UNIT:
+        for pair in ((0, 0), (1_000_000, 1_000_000), (0xFFFFFFFF, 1)):
+            yield ft.encode_counts(*pair), {"counts_per_force": pair[0], "counts_per_torque": pair[1]}
+    elif op == ft.OP_UNIT_CODES:
+        for f, t in zip(ft.FORCE_UNITS, ft.TORQUE_UNITS, strict=True):
+            yield ft.encode_units(f, t), {"force_unit": f, "torque_unit": t}
+    elif op == ft.OP_DIAGNOSTIC_ADC:
+        for v in (0, 0x8000, 0xFFFF):
+            yield ft.encode_adc(v), {"adc": v}
+    elif op == ft.OP_RESET:
+        yield ft.encode_request(op), {}
+    elif op == ft.OP_SET_BASE_ID:
+        for b in (0x00, 0x20, 0x68, 0x7F):
+            yield ft.encode_request(op, b), {"base_id": b}
+    elif op == ft.OP_SET_BIT_RATE:
+        for d in (0, 1, 7, 255):
+            yield ft.encode_request(op, d), {"divisor": d}
+    elif op == ft.OP_FIRMWARE:
+        for fw in (ft.Firmware(3, 7, 0), ft.Firmware(255, 0, 65535)):
+            yield ft.encode_firmware(fw), fw._asdict()
+    else:
+        raise AssertionError(f"no stack encoder for 0x{can_id:03X}")
 
 
 def _lim(fmt: str, low: bool) -> int:
@@ -243,21 +254,11 @@ def test_dbc_lengths_and_scales_follow_the_config() -> None:
         2 * math.pi / drives.encoder_increments_per_rev, rel=1e-15
     )
     assert scale["torque_actual"] == pytest.approx(drives.rated_torque_nm / 1000, rel=1e-15)
-    short = {
-        s.name: s.scale
-        for cid in (fs.base_id + 5, fs.base_id + 6)
-        for s in DB.get_message_by_frame_id(cid).signals
-    }
-    long_ = {
-        s.name: s.scale
-        for cid in range(fs.base_id + 2, fs.base_id + 5)
-        for s in DB.get_message_by_frame_id(cid).signals
-    }
-    for axis in "xyz":
-        assert short[f"F{axis}"] == pytest.approx(1 / fs.counts_per_force, rel=1e-15)
-        assert short[f"T{axis}"] == pytest.approx(1 / fs.counts_per_torque, rel=1e-15)
-        assert long_[f"F{axis}"] == pytest.approx(1 / fs.long_counts_per_force, rel=1e-15)
-        assert long_[f"T{axis}"] == pytest.approx(1 / fs.long_counts_per_torque, rel=1e-15)
+    for op, length in ft.REPLY_LENGTH.items():  # the board's replies, by the manual's table
+        if length:  # 0-byte replies (set base, set rate) share their id with a 1-byte request
+            assert DB.get_message_by_frame_id(ft.can_id(fs.base_id, op)).length == length, hex(op)
+    for s in DB.get_message_by_frame_id(ft.can_id(fs.base_id, ft.OP_READ_GAUGES)).signals:
+        assert s.byte_order == "big_endian", s.name
     assert DB.get_message_by_frame_id(CFG.can.sync_cob_id).length == 0
 
 

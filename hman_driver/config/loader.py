@@ -168,6 +168,9 @@ def _convert_dataclass(cls: type[T], value: Any, file: str | Path | None, path: 
     except ConfigError:
         raise
     except ValueError as exc:  # __post_init__ checks of cross-field rules
+        key = getattr(exc, "key", "")  # schema.KeyedValueError names the key it refuses
+        if key:
+            raise ConfigError(file, _join(path, key), exc.value, str(exc)) from None  # type: ignore[attr-defined]
         raise ConfigError(file, path, value, str(exc)) from None
 
 

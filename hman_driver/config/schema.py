@@ -133,24 +133,40 @@ class DrivesConfig:
             )
 
 
+class KeyedValueError(ValueError):
+    """A cross-field check that can name the offending key (relative to the dataclass checked)
+    and its value; the loader turns it into a ConfigError on that key."""
+
+    def __init__(self, key: str, value: Any, message: str) -> None:
+        super().__init__(message)
+        self.key, self.value = key, value
+
+
 @dataclass(frozen=True)
 class ForceSensorConfig:
-    """ATI Net F/T on CAN (manual 9620-05, section 15)."""
+    """ATI F/T transducer on its CAN board (NETCANOEM, ATI manual 9610-05-1030).
 
-    base_id: int = 0x680  # request id; responses at base+1 … base+6 (outside CANopen's restricted ids)
-    request: Literal["short", "long"] = "short"
-    counts_per_force: float = 1000.0  # short data: counts per N (int16)
-    counts_per_torque: float = 100_000.0  # short data: counts per N·m
-    long_counts_per_force: float = 1_000_000.0  # long data: counts per N (int32)
-    long_counts_per_torque: float = 1_000_000.0
+    Counts per unit, units and the calibration matrix come from the board at set-up; only what
+    the host must choose is configured here."""
+
+    # 7-bit base: identifiers base << 4 | opcode, here 0x680-0x68F, clear of every COB-ID the stack
+    # uses (the factory base 0x20 gives 0x200-0x20F, on top of RPDO1 of nodes 1..15).
+    base_id: int = 0x68
+    calibration_slot: int = 0  # active calibration selected at set-up (0..15; 0 after a reset)
     normal_axis: Axis = "+z"  # sensor axis (with sign) that is the finger's +⊥ push on the object
     tangential_axis: Axis = "+x"  # sensor axis (with sign) that is the finger's +∥ push
     response_timeout_s: float = 0.0008
+    setup_timeout_s: float = 0.1  # per set-up request (calibration, matrix row, serial, ...)
+    bias_samples: int = 32  # gauge samples averaged at rest for the host-side bias
     bias_timeout_s: float = 0.2
 
     def __post_init__(self) -> None:
-        if not 0 <= self.base_id <= 0x7FF - 6:
-            raise ValueError("base_id + 6 must fit in 11 bits")
+        if not 0 <= self.base_id <= 0x7F:
+            raise ValueError("base_id is the board's 7-bit base (0x00..0x7F; identifiers base << 4 | opcode)")
+        if not 0 <= self.calibration_slot <= 15:
+            raise ValueError("calibration_slot in 0..15")
+        if self.bias_samples < 1:
+            raise ValueError("bias_samples >= 1")
         if self.normal_axis[1] == self.tangential_axis[1]:
             raise ValueError("normal_axis and tangential_axis on different sensor axes")
 
@@ -332,6 +348,13 @@ class HManConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     actions: ActionsConfig = field(default_factory=ActionsConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+    def __post_init__(self) -> None:
+        from ..canids import sensor_collision  # lazy: canids reads these dataclasses
+
+        clash = sensor_collision(self)
+        if clash:
+            raise KeyedValueError("force_sensor.base_id", self.force_sensor.base_id, clash)
 
     @property
     def period_s(self) -> float:

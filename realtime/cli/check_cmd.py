@@ -14,9 +14,9 @@ from .common import add_bus_args, load, target
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "check",
-        help="enable both drives, bias and read the force sensor, print a status table",
+        help="enable both drives, set up, bias and read the force sensor, print a status table",
         description="Configure both drives over CANopen (PDO mapping, CST mode), bring them to "
-        "OPERATION ENABLED, bias and read the force sensor, run a few zero-torque cycles and print "
+        "OPERATION ENABLED, read the force sensor's calibration, serial and firmware, bias and read it, run a few zero-torque cycles and print "
         "the status. Without --interface it runs against the built-in emulator.",
     )
     add_bus_args(p)
@@ -60,15 +60,20 @@ def report(robot: HMan, st, states, fresh: int, cycles: int, t_setup: float, t_c
             f"{st.q[i]:10.5f} {st.torque[i]:9.4f}"
         )
     w = st.wrench
+    ft = robot.netft
     lines.append("")
+    lines.append(f"{ft.name()}:")
+    if ft.info is not None:
+        lines += [f"  {line}" for line in ft.info.lines()]
     if w is None:
-        lines.append("force sensor: no sample in the last cycle")
+        lines.append("  no sample in the last cycle")
     else:
         cond = ", ".join(status_conditions(w.status)) or "ok"
+        sg = ", ".join(f"{g:+d}" for g in ft.last_gauges or ())
+        lines.append(f"  gauges sg0..sg5 = ({sg}) counts, status 0x{w.status:04X} ({cond})")
         lines.append(
-            f"force sensor 0x{robot.netft.request_id:03X}: F = ({w.fx:+.3f}, {w.fy:+.3f}, {w.fz:+.3f}) N, "
-            f"T = ({w.tx:+.4f}, {w.ty:+.4f}, {w.tz:+.4f}) N·m, status {cond}, sample {w.sample}, "
-            f"gaps {robot.netft.stats.gaps}"
+            f"  wrench C·(sg − bias): F = ({w.fx:+.3f}, {w.fy:+.3f}, {w.fz:+.3f}) N, "
+            f"T = ({w.tx:+.4f}, {w.ty:+.4f}, {w.tz:+.4f}) N·m; sample {w.sample}, gaps {ft.stats.gaps}"
         )
     lines.append(
         f"finger: x⊥ = {st.x_normal:+.6f} m, x∥ = {st.x_tangential:+.6f} m, f⊥ = {st.force_normal:+.3f} N"

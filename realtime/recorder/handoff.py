@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..record import COLUMNS
 from . import wire
+from .meta import sensor_metadata
 
 if TYPE_CHECKING:
     from hman_driver.config import HManConfig
@@ -315,7 +316,7 @@ class Recorder:
             qd_matrix = motor_velocity_matrix(robot) if robot is not None else (0.0, 0.0, 0.0, 0.0)
         info = {
             "op": "begin",
-            "metadata": self.metadata,
+            "metadata": {**self.metadata, **sensor_metadata(robot)},  # the sensor is known after set-up
             "attachments": [(n, m, base64.b64encode(d).decode()) for n, m, d in self.attachments],
             "columns": list(self.columns),
             "period_s": period_s,

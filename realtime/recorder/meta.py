@@ -109,3 +109,10 @@ def trial_metadata(
     for k, v in (extra or {}).items():
         meta[k] = str(v)
     return meta
+
+
+def sensor_metadata(robot: Any) -> dict[str, str]:
+    """What the force sensor's set-up read (serial, firmware, calibration slot, counts per unit,
+    units), for the ``hman.trial`` record; empty before set-up."""
+    info = getattr(getattr(robot, "netft", None), "info", None)
+    return info.metadata() if info is not None else {}

@@ -1,5 +1,26 @@
-"""The emulated ATI Net F/T: answers requests on its base id with the plant's contact force in
-counts, honours the bias command, counts samples and reports status bits."""
+"""The emulated ATI F/T transducer on its NETCANOEM CAN board (manual 9610-05-1030): answers every
+request opcode on ``base << 4 | opcode`` with big-endian replies, from an emulated calibration.
+
+**The calibration is emulated, not a real sensor's.** No real transducer's matrix or serial number
+is used. The matrix is built as follows (:func:`emulated_compliance`):
+
+* structure: a three-beam transducer (beams at 0°, 120°, 240°, two gauges per beam): the even
+  gauge of beam k sees bending from Fz and from the in-plane torque ``Tx sin φk − Ty cos φk``, the
+  odd one from the tangential force ``−Fx sin φk + Fy cos φk`` and from Tz. That is why a real
+  Nano/Mini matrix has every row spread over all six gauges with alternating signs;
+* magnitudes: an SI-25-0.25 (the paper's calibration: 25 N, 0.25 N·m) at full scale gives about
+  20 000 of the ±32 767 gauge counts (800 counts/N in x, y; 571 counts/N in z; 80 000 counts/N·m);
+* cross-coupling: every compliance entry perturbed by a fixed-seed normal draw of 3 % of the
+  largest entry of its row among the force (or the torque) columns: real transducers are never
+  ideal (``tests/test_netft_emulator.py`` checks it stays well-conditioned).
+
+The board reports the inverse (gauges → wrench) as float32 rows in N and N·mm with 1 000 000 counts
+per unit (so the host's unit conversion is exercised); the emulator inverts that same float32
+matrix, so host and emulator agree to the float32 rounding. Gauge noise: the plant's force and
+torque noise (``plant.force_noise_std_n``, ``torque_noise_std_nm``) added to the wrench before it
+is mapped to gauges, then rounding to int16 counts and clipping at ±32 767 (saturation).
+Status bits can be raised one by one (:meth:`EmulatedNetFt.raise_status`) for fault injection.
+"""
 
 from __future__ import annotations
 
@@ -7,15 +28,75 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hman_driver.codecs.netft import OP_BIAS, OP_LONG, OP_SHORT, NetFtCodec, Wrench
+from hman_driver.codecs.netft import (
+    GAUGE_LIMIT,
+    LEGACY_COUNTS_PER_UNIT,
+    MATRIX_ROW_OPCODES,
+    OP_COUNTS_PER_UNIT,
+    OP_DIAGNOSTIC_ADC,
+    OP_FIRMWARE,
+    OP_GAUGES_B,
+    OP_MATRIX_ROW,
+    OP_READ_GAUGES,
+    OP_RESET,
+    OP_SERIAL,
+    OP_SET_BASE_ID,
+    OP_SET_BIT_RATE,
+    OP_SET_CALIBRATION,
+    OP_UNIT_CODES,
+    STATUS_ANY_ERROR,
+    Calibration,
+    Firmware,
+    can_id,
+    decode_request,
+    encode_adc,
+    encode_counts,
+    encode_firmware,
+    encode_gauges,
+    encode_matrix_row,
+    encode_serial,
+    encode_units,
+)
 from hman_driver.config.schema import ForceSensorConfig, PlantConfig
 
-_STATUS_SATURATED = 1 << 2
-_STATUS_ERROR = 1 << 15
+EMULATED_SERIAL = "EMULATED"
+EMULATED_FIRMWARE = Firmware(3, 8, 0)  # an emulated version with every opcode of the manual
+EMULATED_UNITS = (2, 4)  # N, N·mm
+_MATRIX_SEED = 9610  # fixed: every emulator run has the same calibration
+# Diagnostic ADC: the manual gives no scaling; fixed mid-range raw values, emulated.
+_ADC = {0: 0x8000, 2: 0x6000, 3: 0x9000, 4: 0x8000, 5: 0x0010}
+
+
+def emulated_compliance() -> np.ndarray:
+    """Gauge counts per (N, N, N, N·m, N·m, N·m): the emulated transducer (module docstring)."""
+    g_fxy, g_fz, g_t = 800.0, 20000.0 / 35.0, 80000.0
+    s = np.zeros((6, 6))
+    for k, phi in enumerate(np.deg2rad([0.0, 120.0, 240.0])):
+        sin, cos = np.sin(phi), np.cos(phi)
+        s[2 * k] = [0.0, 0.0, g_fz, g_t * sin, -g_t * cos, 0.0]
+        s[2 * k + 1] = [-g_fxy * sin, g_fxy * cos, 0.0, 0.0, 0.0, g_t]
+    # 3 % of the row's largest entry of the same kind (force columns in counts/N, torque columns
+    # in counts/N·m: one scale for both would be a unit error).
+    scale = np.hstack(
+        [
+            np.repeat(np.abs(s[:, :3]).max(axis=1, keepdims=True), 3, axis=1),
+            np.repeat(np.abs(s[:, 3:]).max(axis=1, keepdims=True), 3, axis=1),
+        ]
+    )
+    rng = np.random.default_rng(_MATRIX_SEED)
+    return s + 0.03 * scale * rng.standard_normal((6, 6))
+
+
+def emulated_calibration() -> Calibration:
+    """What the emulated board reports: float32 rows in N and N·mm, 1e6 counts per unit."""
+    c_si = np.linalg.inv(emulated_compliance())  # N (N·m) per gauge count
+    units = np.array([1.0] * 3 + [1000.0] * 3)  # N·m → N·mm for the torque rows
+    raw = (c_si * units[:, None] * LEGACY_COUNTS_PER_UNIT).astype(np.float32).astype(float)
+    return Calibration(raw, LEGACY_COUNTS_PER_UNIT, LEGACY_COUNTS_PER_UNIT, *EMULATED_UNITS)
 
 
 class EmulatedNetFt:
-    """One sensor. ``send(can_id, data)`` puts a frame on the bus."""
+    """One board. ``send(can_id, data)`` puts a frame on the bus."""
 
     def __init__(
         self,
@@ -23,59 +104,100 @@ class EmulatedNetFt:
         plant: PlantConfig,
         rng: np.random.Generator,
         send: Callable[[int, bytes], None],
+        firmware: Firmware = EMULATED_FIRMWARE,
     ) -> None:
         self.cfg = cfg
-        self.codec = NetFtCodec(
-            cfg.base_id,
-            cfg.counts_per_force,
-            cfg.counts_per_torque,
-            cfg.long_counts_per_force,
-            cfg.long_counts_per_torque,
-        )
+        self.base = cfg.base_id
         self.rng = rng
         self.send = send
-        self.noise_f = plant.force_noise_std_n
-        self.noise_t = plant.torque_noise_std_nm
-        self.raw_bias = (*plant.sensor_bias_n, 0.0, 0.0, 0.0)  # the gauges' offset at power-up
-        self.offset = (0.0,) * 6  # what the bias command subtracts
-        self.sample = 0
-        self.requests = 0
+        self.firmware = firmware
+        self.calibration = emulated_calibration()
+        self._to_gauges = np.linalg.inv(self.calibration.si)  # exactly the host's matrix, inverted
+        self.noise = np.array([plant.force_noise_std_n] * 3 + [plant.torque_noise_std_nm] * 3)
+        # the gauges' offset at power-up (what the host's bias removes)
+        self.offset = self._to_gauges @ np.array([*plant.sensor_bias_n, 0.0, 0.0, 0.0])
+        self._axes = (
+            ("xyz".index(cfg.normal_axis[1]), 1.0 if cfg.normal_axis[0] == "+" else -1.0),
+            ("xyz".index(cfg.tangential_axis[1]), 1.0 if cfg.tangential_axis[0] == "+" else -1.0),
+        )
+        self.slot = 0  # active calibration: 0 after power-up and reset (not stored)
+        self.status = 0  # raised status bits (fault injection)
+        self.echo_override: int | None = None  # fault injection: echo this instead of the slot
+        self.pending_base: int | None = None  # set-base / set-rate act at the next power-up
+        self.pending_divisor: int | None = None
+        self.requests = 0  # read-gauge requests answered
         self.bad_requests = 0
-        self.fault = 0  # extra status bits to report (fault injection)
-        self._axes = {"normal": cfg.normal_axis, "tangential": cfg.tangential_axis}
 
-    def _raw(self, f_normal: float, f_tangential: float) -> list[float]:
-        """Noise-free gauge reading: contact force in sensor axes plus the power-up offset."""
-        w = list(self.raw_bias)
-        for value, axis in ((f_normal, self._axes["normal"]), (f_tangential, self._axes["tangential"])):
-            i = "xyz".index(axis[1])
-            w[i] += value if axis[0] == "+" else -value
-        return w
+    # ------------------------------------------------------------------ fault injection
+    def raise_status(self, bit: int) -> None:
+        """Report status bit ``bit`` (0..15) in every reply from now on (with "any error")."""
+        if not 0 <= bit <= 15:
+            raise ValueError(f"status bit {bit}: expected 0..15")
+        self.status |= 1 << bit
 
-    def on_request(self, data: bytes, f_normal: float, f_tangential: float) -> bool:
-        """Handle one request frame; returns False (and counts it) if it is malformed."""
-        if len(data) < 1 or data[0] not in (OP_LONG, OP_SHORT, OP_BIAS):
+    def clear_status(self) -> None:
+        self.status = 0
+
+    # ------------------------------------------------------------------ bus side
+    def gauges(self, f_normal: float, f_tangential: float) -> list[int]:
+        """This sample's int16 gauges for the contact force (sensor axes), with noise and offset."""
+        w = self.noise * self.rng.standard_normal(6)
+        for value, (i, sign) in zip((f_normal, f_tangential), self._axes, strict=True):
+            w[i] += sign * value
+        sg = np.rint(self._to_gauges @ w + self.offset)
+        return np.clip(sg, -GAUGE_LIMIT, GAUGE_LIMIT).astype(int).tolist()
+
+    def _status_word(self) -> int:
+        return self.status | STATUS_ANY_ERROR if self.status & ~STATUS_ANY_ERROR else self.status
+
+    def on_frame(self, opcode: int, data: bytes, f_normal: float, f_tangential: float) -> bool:
+        """Handle one frame on one of the board's 16 ids; returns False (and counts it) for a
+        malformed request. Frames that are replies (another board's) are ignored."""
+        if opcode in (OP_GAUGES_B, *MATRIX_ROW_OPCODES[1:]) or (opcode == OP_READ_GAUGES and data):
+            return True  # a reply on the bus, not a request
+        try:
+            arg = decode_request(opcode, data)
+        except ValueError:
             self.bad_requests += 1
             return False
-        op = data[0]
-        raw = self._raw(f_normal, f_tangential)
-        if op == OP_BIAS:
-            self.offset = tuple(raw)
-            return True
-        self.requests += 1
-        self.sample = (self.sample + 1) & 0xFFFFFFFF
-        n = self.rng.standard_normal(6)
-        nf, nt = self.noise_f, self.noise_t
-        v = [raw[i] - self.offset[i] + (nf if i < 3 else nt) * n[i] for i in range(6)]
-        w = Wrench(v[0], v[1], v[2], v[3], v[4], v[5], self.fault, self.sample)
-        if self.codec.saturated(w):
-            w = Wrench(*v, self.fault | _STATUS_SATURATED | _STATUS_ERROR, self.sample)
-        base = self.cfg.base_id
-        if op == OP_SHORT:
-            a, b = self.codec.encode_short(w)
-            self.send(base + 5, a)
-            self.send(base + 6, b)
-        else:
-            for k, frame in enumerate(self.codec.encode_long(w), start=1):
-                self.send(base + k, frame)
+        reply = self._reply
+        if opcode == OP_READ_GAUGES:
+            self.requests += 1
+            a, b = encode_gauges(self._status_word(), self.gauges(f_normal, f_tangential))
+            reply(OP_READ_GAUGES, a)
+            reply(OP_GAUGES_B, b)
+        elif opcode == OP_MATRIX_ROW:
+            assert arg is not None
+            for op, frame in zip(
+                MATRIX_ROW_OPCODES, encode_matrix_row(self.calibration.matrix[arg].tolist()), strict=True
+            ):
+                reply(op, frame)
+        elif opcode == OP_SERIAL:
+            reply(OP_SERIAL, encode_serial(EMULATED_SERIAL))
+        elif opcode == OP_SET_CALIBRATION:
+            assert arg is not None
+            self.slot = arg
+            reply(OP_SET_CALIBRATION, bytes([arg if self.echo_override is None else self.echo_override]))
+        elif opcode == OP_FIRMWARE:
+            reply(OP_FIRMWARE, encode_firmware(self.firmware))
+        elif opcode == OP_RESET:
+            self.slot = 0  # no reply
+        elif opcode == OP_SET_BASE_ID:
+            self.pending_base = arg
+            reply(OP_SET_BASE_ID, b"")
+        elif opcode == OP_SET_BIT_RATE:
+            self.pending_divisor = arg
+            reply(OP_SET_BIT_RATE, b"")
+        elif opcode == OP_COUNTS_PER_UNIT and self.firmware.at_least(3, 7):
+            cal = self.calibration
+            reply(OP_COUNTS_PER_UNIT, encode_counts(int(cal.counts_per_force), int(cal.counts_per_torque)))
+        elif opcode == OP_UNIT_CODES and self.firmware.at_least(3, 7):
+            reply(OP_UNIT_CODES, encode_units(*EMULATED_UNITS))
+        elif opcode == OP_DIAGNOSTIC_ADC and self.firmware.at_least(3, 8):
+            assert arg is not None
+            reply(OP_DIAGNOSTIC_ADC, encode_adc(_ADC[arg]))
+        # older firmware: no answer to the opcodes it does not have
         return True
+
+    def _reply(self, opcode: int, data: bytes) -> None:
+        self.send(can_id(self.base, opcode), data)

@@ -3,7 +3,7 @@
 Used by tests/test_dbc.py (encode with the codecs, decode with cantools, and back) and by the
 vcan stack tests (decode a candump capture of a real run both ways). :func:`reference_decoders`
 builds, from the config, one decoder per CAN id the DBC describes, using only the stack's own
-code: :mod:`hman_driver.codecs` (PDOs, scaling, Net F/T), :mod:`hman_driver.emcy` and
+code: :mod:`hman_driver.codecs` (PDOs, scaling, the ATI board's frames), :mod:`hman_driver.emcy` and
 :mod:`hman_driver.heartbeat`. NMT and SYNC have no codec in the stack (the master sends their two
 fixed layouts inline), so their reference is the CiA 301 layout written out here.
 
@@ -18,7 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hman_driver.codecs.netft import NetFtCodec
+from hman_driver.codecs import netft as ft
 from hman_driver.codecs.pdo import PdoCodec
 from hman_driver.codecs.scaling import increments_to_rad, permille_to_torque
 from hman_driver.config import HManConfig, config_dir
@@ -96,45 +96,65 @@ def reference_decoders(cfg: HManConfig) -> dict[int, tuple[str, Decoder]]:
             return {"nmt_state": hb.state_code(m), "toggle": d[0] >> 7}
 
         dec[0x700 + m] = ("heartbeat master", master_heartbeat)
-    fs = cfg.force_sensor
-    ft = NetFtCodec(
-        fs.base_id,
-        fs.counts_per_force,
-        fs.counts_per_torque,
-        fs.long_counts_per_force,
-        fs.long_counts_per_torque,
-    )
-    zero = bytes(8)
-    dec[fs.base_id] = (
-        "Net F/T request",
-        lambda d: dict(zip(("opcode",), struct.unpack("<B", d), strict=True)),
-    )
+    for cid, (what, decode) in sensor_decoders(cfg.force_sensor.base_id).items():
+        dec[cid] = (what, decode)
+    return dec
 
-    def short_xy(d: bytes) -> Decoded:
-        w = ft.decode_short(d, zero)
-        return {"Fx": w.fx, "Tx": w.tx, "Fy": w.fy, "Ty": w.ty}
 
-    def short_z(d: bytes) -> Decoded:
-        w = ft.decode_short(zero, d)
-        return {"Fz": w.fz, "Tz": w.tz, "status": w.status, "sample": w.sample}
+def sensor_decoders(base: int) -> dict[int, tuple[str, Decoder]]:
+    """The ATI board's frames as the stack decodes them (hman_driver.codecs.netft): the replies,
+    and the requests that have no reply on their id (reset, set base, set bit rate)."""
+    zero8 = bytes(8)
 
-    def long_frame(k: int) -> Decoder:
+    def gauges_1(d: bytes) -> Decoded:
+        status, sg = ft.decode_gauges(d, bytes(6))
+        return {"status": status, "sg0": sg[0], "sg2": sg[2], "sg4": sg[4]}
+
+    def gauges_2(d: bytes) -> Decoded:
+        _, sg = ft.decode_gauges(zero8, d)
+        return {"sg1": sg[1], "sg3": sg[3], "sg5": sg[5]}
+
+    def matrix(k: int) -> Decoder:
         def decode(d: bytes) -> Decoded:
-            frames = [zero] * 4
+            frames = [zero8] * 3
             frames[k] = d
-            w = ft.decode_long(tuple(frames))  # type: ignore[arg-type]
-            if k == 0:
-                return {"status": w.status, "sample": w.sample}
-            axis = "xyz"[k - 1]
-            return {f"F{axis}": getattr(w, f"f{axis}"), f"T{axis}": getattr(w, f"t{axis}")}
+            row = ft.decode_matrix_row(tuple(frames))  # type: ignore[arg-type]
+            return {f"sg{2 * k}_coefficient": row[2 * k], f"sg{2 * k + 1}_coefficient": row[2 * k + 1]}
 
         return decode
 
-    for k, cid in enumerate(ft.long_ids):
-        dec[cid] = (f"Net F/T long data {k + 1}/4", long_frame(k))
-    dec[ft.short_ids[0]] = ("Net F/T short data 1/2", short_xy)
-    dec[ft.short_ids[1]] = ("Net F/T short data 2/2", short_z)
-    return dec
+    def counts(d: bytes) -> Decoded:
+        return dict(zip(("counts_per_force", "counts_per_torque"), ft.decode_counts(d), strict=True))
+
+    def units(d: bytes) -> Decoded:
+        return dict(zip(("force_unit", "torque_unit"), ft.decode_units(d), strict=True))
+
+    def serial(d: bytes) -> Decoded:
+        ft.decode_serial(d)  # must be ASCII; the DBC's signal is the 8 bytes as one integer
+        return {"serial": int.from_bytes(d, "big")}
+
+    def firmware(d: bytes) -> Decoded:
+        return ft.decode_firmware(d)._asdict()
+
+    def arg(name: str, opcode: int) -> Decoder:
+        return lambda d: {name: ft.decode_request(opcode, d)}
+
+    i = lambda op: ft.can_id(base, op)  # noqa: E731
+    return {
+        i(ft.OP_READ_GAUGES): ("force sensor gauges 1/2", gauges_1),
+        i(ft.OP_GAUGES_B): ("force sensor gauges 2/2", gauges_2),
+        **{i(op): (f"force sensor matrix row {k + 1}/3", matrix(k)) for k, op in enumerate(ft.MATRIX_ROW_OPCODES)},
+        # 8 ASCII bytes as one big-endian integer (the DBC's signal)
+        i(ft.OP_SERIAL): ("force sensor serial", serial),
+        i(ft.OP_SET_CALIBRATION): ("force sensor calibration slot", arg("slot", ft.OP_SET_CALIBRATION)),
+        i(ft.OP_COUNTS_PER_UNIT): ("force sensor counts per unit", counts),
+        i(ft.OP_UNIT_CODES): ("force sensor unit codes", units),
+        i(ft.OP_DIAGNOSTIC_ADC): ("force sensor diagnostic ADC", lambda d: {"adc": ft.decode_adc(d)}),
+        i(ft.OP_RESET): ("force sensor reset", lambda d: {} if not d else {"unexpected": d}),
+        i(ft.OP_SET_BASE_ID): ("force sensor set base id", arg("base_id", ft.OP_SET_BASE_ID)),
+        i(ft.OP_SET_BIT_RATE): ("force sensor set bit rate", arg("divisor", ft.OP_SET_BIT_RATE)),
+        i(ft.OP_FIRMWARE): ("force sensor firmware", firmware),
+    }
 
 
 def dbc_decode(db: Any, can_id: int, data: bytes) -> Decoded:
