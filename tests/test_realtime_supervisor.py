@@ -130,3 +130,8 @@ def test_heartbeat_is_checked_first() -> None:
     # Several things wrong at once: the reason names the most fundamental one.
     bad = state(force_normal=100.0, x_normal=1.0, drives_fresh=False)
     assert stop_reason(bad, lost=[1]).startswith("heartbeat lost")
+
+
+def test_sensor_fault_stops_naming_it() -> None:
+    reason = stop_reason(state(sensor_fault="critical status eeprom_failure (status word 0x8080)"))
+    assert reason == "force sensor fault: critical status eeprom_failure (status word 0x8080)"

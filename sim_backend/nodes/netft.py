@@ -44,6 +44,8 @@ from hman_driver.codecs.netft import (
     OP_SET_BIT_RATE,
     OP_SET_CALIBRATION,
     OP_UNIT_CODES,
+    REPLY_LENGTH,
+    REQUEST_OPCODES,
     STATUS_ANY_ERROR,
     Calibration,
     Firmware,
@@ -153,8 +155,8 @@ class EmulatedNetFt:
     def on_frame(self, opcode: int, data: bytes, f_normal: float, f_tangential: float) -> bool:
         """Handle one frame on one of the board's 16 ids; returns False (and counts it) for a
         malformed request. Frames that are replies (another board's) are ignored."""
-        if opcode in (OP_GAUGES_B, *MATRIX_ROW_OPCODES[1:]) or (opcode == OP_READ_GAUGES and data):
-            return True  # a reply on the bus, not a request
+        if len(data) == REPLY_LENGTH.get(opcode, -1) and (opcode not in REQUEST_OPCODES or opcode == OP_READ_GAUGES):
+            return True  # another board's reply (gauges, matrix row 2/3, 3/3), not a request
         try:
             arg = decode_request(opcode, data)
         except ValueError:
