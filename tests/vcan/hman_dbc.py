@@ -157,6 +157,13 @@ def sensor_decoders(base: int) -> dict[int, tuple[str, Decoder]]:
     }
 
 
+def sensor_request(cfg: HManConfig, db: Any, can_id: int, data: bytes) -> bool:
+    """On the force sensor's ids a request and its reply share the identifier; the DBC describes
+    the reply (the request for reset, set base, set bit rate). A frame there whose length is not
+    the DBC message's is the other direction (e.g. the 0-byte read-gauges request on opcode 0)."""
+    return can_id in ft.sensor_ids(cfg.force_sensor.base_id) and len(data) != db.get_message_by_frame_id(can_id).length
+
+
 def dbc_decode(db: Any, can_id: int, data: bytes) -> Decoded:
     """Decode with cantools in physical units; named values (VAL_) as their integers."""
     return dict(db.decode_message(can_id, data, decode_choices=False))

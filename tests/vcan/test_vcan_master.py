@@ -250,10 +250,12 @@ with can.Bus(interface="socketcan", channel=channel, can_filters=sync) as bus:
 
 def _stack_ids(cfg: Any) -> set[int]:
     """Every 11-bit id either side of the stack uses (or a CANopen service could answer)."""
+    from hman_driver.codecs.netft import sensor_ids
+
     nodes = {n.node_id for n in cfg.drives.nodes}
     ids = {i for i in range(0x800) if i & 0x7F in nodes}  # all COB-IDs of the nodes
     ids |= {0x000, cfg.can.sync_cob_id, 0x7E4, 0x7E5}  # NMT, SYNC, LSS
-    ids |= set(range(cfg.force_sensor.base_id, cfg.force_sensor.base_id + 7))
+    ids |= set(sensor_ids(cfg.force_sensor.base_id))  # the ATI board's 16 ids
     return ids
 
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import can
 import pytest
-from hman_dbc import SDO_RX, SDO_TX, load_dbc, mismatches, reference_decoders
+from hman_dbc import SDO_RX, SDO_TX, load_dbc, mismatches, reference_decoders, sensor_request
 from vcan_harness import CHANNEL, in_vm
 from vcan_stack import (
     RUN_BOUND,
@@ -84,28 +84,43 @@ FEATURES = {  # hman run's estimate name -> ObjectConfig field
 
 
 def capture_fz(frames: list[Frame], db: Any, cfg: Any) -> list[float]:
-    """Fz (N) of every short-data sample in a capture, paired as the master pairs them
-    (base+5, then base+6 of the same request), decoded with the DBC and checked against the
-    stack's NetFtCodec on the same bytes."""
-    from hman_driver.codecs.netft import NetFtCodec
+    """Fz (N) of every gauge sample in a capture, paired as the master pairs them (opcode 0, then
+    opcode 1 of the same request), decoded with the DBC: the board's calibration from its set-up
+    replies (matrix rows, counts per unit, units), Fz = row 2 of C·(sg − bias). The board has no
+    bias, so the host's is not on the bus: it is the mean of the first force_sensor.bias_samples
+    samples, as the master takes it at rest."""
+    from hman_driver.codecs import netft as ft
 
     fs = cfg.force_sensor
-    codec = NetFtCodec(fs.base_id, fs.counts_per_force, fs.counts_per_torque)
-    out: list[float] = []
-    last_xy: bytes | None = None
+
+    def on(op: int, length: int) -> list[dict[str, float]]:
+        cid = ft.can_id(fs.base_id, op)
+        return [db.decode_message(cid, f.data, decode_choices=False) for f in frames if f.can_id == cid and len(f.data) == length]
+
+    rows = {op: on(op, 8) for op in ft.MATRIX_ROW_OPCODES}
+    assert all(len(v) == 6 for v in rows.values()), {op: len(v) for op, v in rows.items()}
+    fz_row = [rows[op][2][f"sg{2 * k + j}_coefficient"] for k, op in enumerate(ft.MATRIX_ROW_OPCODES) for j in (0, 1)]
+    (counts,) = on(ft.OP_COUNTS_PER_UNIT, 8)
+    (units,) = on(ft.OP_UNIT_CODES, 2)
+    n_per, _ = ft.unit_scales(int(units["force_unit"]), int(units["torque_unit"]))
+    scale = n_per / counts["counts_per_force"]
+    samples: list[list[float]] = []
+    first: dict[str, float] | None = None
+    ids = (ft.can_id(fs.base_id, ft.OP_READ_GAUGES), ft.can_id(fs.base_id, ft.OP_GAUGES_B))
     for f in frames:
-        if f.can_id == fs.base_id + 5:
-            last_xy = f.data
-        elif f.can_id == fs.base_id + 6:
-            assert last_xy is not None, "base+6 before base+5"
-            fz = db.decode_message(f.can_id, f.data)["Fz"]
-            assert fz == pytest.approx(codec.decode_short(last_xy, f.data).fz, abs=1e-12)
-            out.append(fz)
-            last_xy = None
-    return out
+        if f.can_id == ids[0] and len(f.data) == 8:
+            first = db.decode_message(f.can_id, f.data)
+        elif f.can_id == ids[1]:
+            assert first is not None, "gauges 2/2 before 1/2"
+            second = db.decode_message(f.can_id, f.data)
+            samples.append([first["sg0"], second["sg1"], first["sg2"], second["sg3"], first["sg4"], second["sg5"]])
+            first = None
+    assert len(samples) >= fs.bias_samples, f"{len(samples)} samples, fewer than the bias takes"
+    bias = [sum(col) / fs.bias_samples for col in zip(*samples[: fs.bias_samples], strict=True)]
+    return [scale * sum(c * (g - b) for c, g, b in zip(fz_row, sg, bias, strict=True)) for sg in samples]
 
 
-def assert_recording_matches_capture(record: Path, fz: list[float], counts_per_force: float) -> int:
+def assert_recording_matches_capture(record: Path, fz: list[float], tolerance_n: float = 1e-7) -> int:
     """The recording's wrench topic holds, for every cycle, the Fz that went over the bus
     (NaN where no sample arrived). Returns how many cycles were compared."""
     rec, topics = recorded_fz(record)
@@ -117,11 +132,12 @@ def assert_recording_matches_capture(record: Path, fz: list[float], counts_per_f
         got = [(c, fz[c] if c < len(fz) else math.nan) for c, _ in rec]  # type: ignore[index,operator]
     else:  # no cycle numbers: the recording is the last len(rec) samples
         got = list(zip([c for c, _ in rec], fz[-len(rec) :], strict=True))
-    half_count = 0.5 / counts_per_force
+    # One gauge count moves Fz by >= ~1e-6 N (the emulated matrix's weakest coupling): 1e-7 N
+    # is float rounding of the same arithmetic, not a different sample.
     bad = [
         (c, v, g)
         for (c, v), (_, g) in zip(rec, got, strict=True)
-        if not (abs(v - g) <= half_count or (math.isnan(v) and math.isnan(g)))
+        if not (abs(v - g) <= tolerance_n or (math.isnan(v) and math.isnan(g)))
     ]
     assert not bad, (
         f"{len(bad)} of {len(rec)} recorded Fz differ from the capture (cycle, recorded, captured): {bad[:5]}"
@@ -225,7 +241,7 @@ def test_candump_capture_decodes_with_the_dbc(trial_run: TrialRun) -> None:
     decodes to what the stack's own codecs make of the same bytes; the force samples (Fz)
     match the recording when there is one, are physically sensible, and the capture is
     complete (one SYNC per emulator step, every force request answered)."""
-    from hman_driver.codecs.netft import OP_BIAS, OP_SHORT
+    from hman_driver.codecs import netft as ft
     from hman_driver.config import load_config
 
     r = trial_run
@@ -246,26 +262,32 @@ def test_candump_capture_decodes_with_the_dbc(trial_run: TrialRun) -> None:
     assert 1 <= counts[PROBE_ID] <= r.probes  # probes sent before candump was bound are not in it
     bad: list[str] = []
     for f in frames:
-        if f.can_id in refs:
+        if f.can_id in refs and not sensor_request(cfg, db, f.can_id, f.data):
             bad += mismatches(db, refs, f.can_id, f.data)
     assert not bad, f"{len(bad)} frames decode differently with the DBC and the stack: {bad[:5]}"
 
-    # Completeness: candump saw every SYNC the emulator stepped on, and each short-data request
-    # got its two answer frames; the bias command went out once, before the first request.
+    # Completeness: candump saw every SYNC the emulator stepped on, and each read-gauges request
+    # (opcode 0, no data) got its two replies (opcode 0 with 8 bytes, opcode 1); the set-up asked
+    # the board once, in the manual's order: firmware, calibration (request + echo), the six
+    # matrix rows, counts per unit, unit codes, serial number.
     sim = sim_summary(r.sim)
     fs = cfg.force_sensor
     assert counts[cfg.can.sync_cob_id] == sim["syncs"]
-    requests = [f for f in frames if f.can_id == fs.base_id]
-    ops = Counter(f.data[0] for f in requests)
-    assert ops[OP_BIAS] == 1 and set(ops) == {OP_BIAS, OP_SHORT}, ops
-    assert counts[fs.base_id + 5] == counts[fs.base_id + 6] == ops[OP_SHORT]
-    first_bias = next(i for i, f in enumerate(requests) if f.data[0] == OP_BIAS)
-    assert first_bias == 0
+    sid = lambda op: ft.can_id(fs.base_id, op)  # noqa: E731
+    gauge_requests = sum(1 for f in frames if f.can_id == sid(0) and not f.data)
+    assert sum(1 for f in frames if f.can_id == sid(0) and len(f.data) == 8) == counts[sid(1)] == gauge_requests
+    asked = [
+        f.can_id & 0xF
+        for f in frames
+        if f.can_id in ft.sensor_ids(fs.base_id) and sensor_request(cfg, db, f.can_id, f.data) and f.can_id != sid(0)
+    ]
+    assert asked == [0xF, 0x2, 0x2, 0x2, 0x2, 0x2, 0x2, 0x7, 0x8, 0x5], asked
+    assert counts[sid(ft.OP_SET_CALIBRATION)] == 2
 
-    # Fz of every sample through cantools and through the stack's NetFtCodec.
+    # Fz of every sample through cantools (the stack's decoding agreed above, frame by frame).
     fz_dbc = capture_fz(frames, db, cfg)
-    assert len(fz_dbc) == ops[OP_SHORT]
-    # Physics in SI, which a wrong scale factor or byte order would not give: free space right
+    assert len(fz_dbc) == gauge_requests
+    # Physics in SI, which a wrong matrix, unit or byte order would not give: free space right
     # after the bias reads ~0 N (noise 0.02 N); the run pressed into the sponge (contact at
     # 0.3 N, the sliding at ~4 N) and stayed under the safety limit.
     head = fz_dbc[:5]
@@ -273,7 +295,7 @@ def test_candump_capture_decodes_with_the_dbc(trial_run: TrialRun) -> None:
     assert 2.0 < max(fz_dbc) < cfg.safety.max_normal_force_n, max(fz_dbc)
 
     if r.record is not None:
-        assert_recording_matches_capture(r.record, fz_dbc, fs.counts_per_force)
+        assert_recording_matches_capture(r.record, fz_dbc)
 
 
 def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
@@ -352,7 +374,7 @@ def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
         std = [f for f in frames if not (f.extended or f.error or f.remote)]
         fz = capture_fz(std, load_dbc(), cfg)
         assert len(fz) >= 100 - 10, f"{len(fz)} force samples in the capture"  # 100 SYNCs
-        n = assert_recording_matches_capture(record, fz, cfg.force_sensor.counts_per_force)
+        n = assert_recording_matches_capture(record, fz)
         assert n >= len(fz) - 10, f"{n} cycles recorded, {len(fz)} samples on the bus"
     finally:
         dump.stop()
