@@ -213,8 +213,8 @@ class NetFtClient:
         status, sg = decode_gauges(first, data)
         return self._sample(status, sg)
 
-    def _sample(self, status: int, sg: tuple[int, ...]) -> Wrench | None:
-        self.last_gauges = sg
+    def _judge(self, status: int, sg: tuple[int, ...]) -> str:
+        """The fault of a sample with status bits or a gauge at the limit ("" if none critical)."""
         s = self.stats
         faults = []
         crit = critical_conditions(status)
@@ -229,7 +229,15 @@ class NetFtClient:
             s.error_status += 1
         if status:
             s.last_conditions = status_conditions(status)
-        self.fault = "; ".join(faults)
+        return "; ".join(faults)
+
+    def _sample(self, status: int, sg: tuple[int, ...]) -> Wrench | None:
+        self.last_gauges = sg
+        s = self.stats
+        if status or max(sg) >= GAUGE_LIMIT or min(sg) <= -GAUGE_LIMIT:
+            self.fault = self._judge(status, sg)
+        elif self.fault:
+            self.fault = ""
         cal = self.calibration
         if cal is None:  # not set up: gauges without a matrix are no wrench
             return None

@@ -67,7 +67,12 @@ def test_bad_requests_are_refused(opcode: int, arg: int | None, what: str) -> No
 def test_decode_request_refuses_malformed_frames() -> None:
     assert ft.decode_request(ft.OP_MATRIX_ROW, b"\x03") == 3
     assert ft.decode_request(ft.OP_READ_GAUGES, b"") is None
-    for opcode, data in ((ft.OP_MATRIX_ROW, b""), (ft.OP_MATRIX_ROW, b"\x09"), (ft.OP_READ_GAUGES, b"\x00"), (0x3, b"")):
+    for opcode, data in (
+        (ft.OP_MATRIX_ROW, b""),
+        (ft.OP_MATRIX_ROW, b"\x09"),
+        (ft.OP_READ_GAUGES, b"\x00"),
+        (0x3, b""),
+    ):
         with pytest.raises(ValueError):
             ft.decode_request(opcode, data)
 
@@ -85,7 +90,11 @@ def test_gauges_are_big_endian_and_reordered() -> None:
 
 def test_matrix_row_is_three_frames_of_two_big_endian_float32() -> None:
     # IEEE 754 single: 1.5 = 3fc00000, -2.0 = c0000000, 0.25 = 3e800000, 100.0 = 42c80000, -1.0 = bf800000
-    frames = (bytes.fromhex("3fc00000c0000000"), bytes.fromhex("3e80000000000000"), bytes.fromhex("42c80000bf800000"))
+    frames = (
+        bytes.fromhex("3fc00000c0000000"),
+        bytes.fromhex("3e80000000000000"),
+        bytes.fromhex("42c80000bf800000"),
+    )
     assert ft.decode_matrix_row(frames) == (1.5, -2.0, 0.25, 0.0, 100.0, -1.0)
     assert ft.encode_matrix_row([1.5, -2.0, 0.25, 0.0, 100.0, -1.0]) == frames
 

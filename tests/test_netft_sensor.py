@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 
+import can
 import numpy as np
 import pytest
 
@@ -14,6 +15,7 @@ from hman_driver.codecs import netft as ft
 from hman_driver.config import ConfigError, load_config
 from hman_driver.netft import NetFtClient, SensorSetupError
 from hman_driver.robot import Command, HMan
+from hman_driver.transport import master_receive_ids
 from realtime.trial import Trial
 from sim_backend import inline_emulator
 from sim_backend.nodes.netft import EmulatedNetFt, emulated_calibration, emulated_compliance
@@ -92,7 +94,11 @@ def test_wrong_calibration_echo_is_a_clear_error() -> None:
 def test_old_firmware_uses_the_manuals_counts_and_asks_no_unit_codes() -> None:
     board = FakeBoard(firmware=bytes.fromhex("03060000"))
     info = NetFtClient(FS).setup(board)
-    assert (info.counts_per_force, info.counts_per_torque, info.units_from_sensor) == (1_000_000, 1_000_000, False)
+    assert (info.counts_per_force, info.counts_per_torque, info.units_from_sensor) == (
+        1_000_000,
+        1_000_000,
+        False,
+    )
     assert {op for op, _ in board.requests}.isdisjoint({0x7, 0x8})
     assert "assumed" in info.metadata()["force_sensor_units"]
 
@@ -159,7 +165,13 @@ def test_emulated_board_answers_hand_written_requests() -> None:
     board.on_frame(0x7, b"", 0.0, 0.0)
     board.on_frame(0x8, b"", 0.0, 0.0)
     board.on_frame(0x9, b"\x02", 0.0, 0.0)
-    assert [(i, len(d)) for i, d in wire.frames] == [(0x686, 1), (0x685, 8), (0x687, 8), (0x688, 2), (0x689, 2)]
+    assert [(i, len(d)) for i, d in wire.frames] == [
+        (0x686, 1),
+        (0x685, 8),
+        (0x687, 8),
+        (0x688, 2),
+        (0x689, 2),
+    ]
     assert wire.frames[0][1] == b"\x02" and wire.frames[1][1] == b"EMULATED"
     assert wire.frames[2][1] == bytes.fromhex("000f4240000f4240") and wire.frames[3][1] == b"\x02\x04"
     wire.frames.clear()
@@ -200,7 +212,9 @@ def test_emulated_calibration_is_cross_coupled_and_well_conditioned() -> None:
 def test_emulated_noise_matches_the_plants_force_noise_and_overload_saturates() -> None:
     board, _ = emulated()
     bias = board.offset
-    fz = np.array([(board.calibration.si @ (np.array(board.gauges(0.0, 0.0)) - bias))[2] for _ in range(4000)])
+    fz = np.array(
+        [(board.calibration.si @ (np.array(board.gauges(0.0, 0.0)) - bias))[2] for _ in range(4000)]
+    )
     # the plant's 0.02 N plus the int16 rounding (a fraction of 1e-3 N): within 10 %
     assert fz.std() == pytest.approx(CFG.plant.force_noise_std_n, rel=0.1)
     assert abs(fz.mean()) < 3 * CFG.plant.force_noise_std_n / np.sqrt(4000) + 1e-3
@@ -257,7 +271,10 @@ def test_each_critical_status_bit_stops_a_trial(robot_emu, bit: int) -> None:  #
     robot, emu = robot_emu
     reason = _trial_with(robot, emu, 20, lambda e: e.raise_sensor_status(bit))
     name = ft.STATUS_BITS[bit][0]
-    assert reason == f"SafetyStop: force sensor fault: critical status {name} (status word 0x{1 << bit | 0x8000:04X})"
+    assert (
+        reason
+        == f"SafetyStop: force sensor fault: critical status {name} (status word 0x{1 << bit | 0x8000:04X})"
+    )
 
 
 def test_saturated_gauge_stops_a_trial(robot_emu) -> None:  # type: ignore[no-untyped-def]
@@ -294,3 +311,22 @@ def test_colliding_base_is_refused_naming_both(base: int, clash: str) -> None:
 def test_default_base_is_free() -> None:
     assert CFG.force_sensor.base_id == 0x68
     assert load_config(overrides={"force_sensor": {"base_id": 0x69}}).force_sensor.base_id == 0x69
+
+
+# ------------------------------------------------------------------ the dispatch table
+def test_dispatch_table_and_kernel_filters_are_the_same_ids(robot_emu) -> None:  # type: ignore[no-untyped-def]
+    robot, _ = robot_emu
+    assert sorted(robot._dispatch) == master_receive_ids(CFG)
+    # every reply opcode of the manual; 0xA, 0xB are unused and 0xC (reset) has no reply
+    assert set(ft.sensor_ids(0x68)) - set(robot._dispatch) == {0x68A, 0x68B, 0x68C}
+
+
+def test_malformed_sensor_frames_are_counted_not_fatal(robot_emu) -> None:  # type: ignore[no-untyped-def]
+    robot, _ = robot_emu
+    robot.setup()
+    for cid, data in ((0x680, b"\x00\x01\x02"), (0x681, bytes(8)), (0x686, b""), (0x68F, bytes(2))):
+        robot._handle(can.Message(arbitration_id=cid, data=data, is_extended_id=False), 0.0)
+    assert robot.stats.bad_length == {0x680: 1, 0x681: 1, 0x686: 1, 0x68F: 1}
+    robot.sync()  # and the next cycle is whole
+    st = robot.read(time.perf_counter() + 0.5)
+    assert st.force_fresh and st.drives_fresh

@@ -154,6 +154,10 @@ def test_metadata_and_attachments_intact(run: Run) -> None:
     assert meta["sequence"] == "surface_search,tap,indentation"
     assert meta["emulated"] == "true" and meta["pace"] == "flat-out"
     assert meta["software_version"] and meta["start_time"].endswith("Z")
+    # what the emulated force sensor's set-up read (sim_backend/nodes/netft.py)
+    assert (meta["force_sensor_serial"], meta["force_sensor_firmware"]) == ("EMULATED", "3.8 build 0")
+    assert (meta["force_sensor_calibration_slot"], meta["force_sensor_units"]) == ("0", "N, N·mm")
+    assert meta["force_sensor_counts_per_force"] == meta["force_sensor_counts_per_torque"] == "1000000"
     att = run.rec.attachments
     assert att["config/hman.yaml"] == default_config_path().read_bytes()
     assert att["config/objects.yaml"] == (config_dir() / "objects.yaml").read_bytes()

@@ -122,6 +122,10 @@ class EmulatedNetFt:
             ("xyz".index(cfg.normal_axis[1]), 1.0 if cfg.normal_axis[0] == "+" else -1.0),
             ("xyz".index(cfg.tangential_axis[1]), 1.0 if cfg.tangential_axis[0] == "+" else -1.0),
         )
+        self._noise_gauges = self._to_gauges * self.noise
+        (i_n, s_n), (i_t, s_t) = self._axes
+        self._normal_gauges = s_n * self._to_gauges[:, i_n]
+        self._tangential_gauges = s_t * self._to_gauges[:, i_t]
         self.slot = 0  # active calibration: 0 after power-up and reset (not stored)
         self.status = 0  # raised status bits (fault injection)
         self.echo_override: int | None = None  # fault injection: echo this instead of the slot
@@ -143,11 +147,11 @@ class EmulatedNetFt:
     # ------------------------------------------------------------------ bus side
     def gauges(self, f_normal: float, f_tangential: float) -> list[int]:
         """This sample's int16 gauges for the contact force (sensor axes), with noise and offset."""
-        w = self.noise * self.rng.standard_normal(6)
-        for value, (i, sign) in zip((f_normal, f_tangential), self._axes, strict=True):
-            w[i] += sign * value
-        sg = np.rint(self._to_gauges @ w + self.offset)
-        return np.clip(sg, -GAUGE_LIMIT, GAUGE_LIMIT).astype(int).tolist()
+        # G·(w + noise) + offset, with G's columns for the contact axes and G·diag(noise) ready
+        sg = self._noise_gauges @ self.rng.standard_normal(6)
+        sg += f_normal * self._normal_gauges + f_tangential * self._tangential_gauges + self.offset
+        lim = GAUGE_LIMIT  # clipped as the board shows saturation; plain Python: np.clip costs more here
+        return [lim if v > lim else -lim if v < -lim else v for v in map(round, sg.tolist())]
 
     def _status_word(self) -> int:
         return self.status | STATUS_ANY_ERROR if self.status & ~STATUS_ANY_ERROR else self.status
@@ -155,7 +159,9 @@ class EmulatedNetFt:
     def on_frame(self, opcode: int, data: bytes, f_normal: float, f_tangential: float) -> bool:
         """Handle one frame on one of the board's 16 ids; returns False (and counts it) for a
         malformed request. Frames that are replies (another board's) are ignored."""
-        if len(data) == REPLY_LENGTH.get(opcode, -1) and (opcode not in REQUEST_OPCODES or opcode == OP_READ_GAUGES):
+        if len(data) == REPLY_LENGTH.get(opcode, -1) and (
+            opcode not in REQUEST_OPCODES or opcode == OP_READ_GAUGES
+        ):
             return True  # another board's reply (gauges, matrix row 2/3, 3/3), not a request
         try:
             arg = decode_request(opcode, data)
