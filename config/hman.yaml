@@ -35,7 +35,7 @@ drives:
        inhibit_time_ms: 10.0, event_timer_ms: 100}
 
 force_sensor:                 # ATI F/T on its NETCANOEM CAN board (manual 9610-05-1030)
-  base_id: 0x68               # 7-bit base: ids base << 4 | opcode = 0x680..0x68F, free of every COB-ID in use
+  base_id: 0x68               # 7-bit base: ids base << 4 | opcode = 0x680..0x68F, none of them a COB-ID in use
   calibration_slot: 0         # active calibration chosen at set-up (the echo is checked)
   normal_axis: "+z"           # sensor +z = the finger pushing into the object
   tangential_axis: "+x"

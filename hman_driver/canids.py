@@ -77,8 +77,8 @@ def sensor_collision(cfg: HManConfig) -> str:
                 else ""
             )
             return (
-                f"force sensor base 0x{base:02X} uses ids 0x{ids[0]:03X}-0x{ids[-1]:03X}: 0x{i:03X} "
-                f"(opcode 0x{i & 0xF:X}) is also the {used[i]}; expected a base whose 16 ids are free{hint}"
+                f"a 7-bit base whose 16 ids are none of the stack's COB-IDs: base 0x{base:02X} uses ids "
+                f"0x{ids[0]:03X}-0x{ids[-1]:03X} and 0x{i:03X} (opcode 0x{i & 0xF:X}) is also the {used[i]}{hint}"
             )
     return ""
 

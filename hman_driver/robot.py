@@ -5,7 +5,8 @@ Two phases:
 
 * **set-up** (:meth:`HMan.setup`): a canopen ``Network`` with its notifier thread configures both
   drives by SDO (PDO mapping, rated torque, CST mode), starts them by NMT, walks their power state
-  machines to OPERATION ENABLED and biases the force sensor.
+  machines to OPERATION ENABLED, reads the force sensor's calibration from the board and takes
+  its bias on the host (docs/force-sensor.md).
 * **cyclic** (:meth:`HMan.sync`, :meth:`HMan.read`, :meth:`HMan.write`): the notifier is stopped and
   the calling (loop) thread owns the bus; frames are packed and unpacked with pre-built codecs,
   heartbeats and EMCYs are handled inline. No thread hand-off on the 1 kHz path.
@@ -285,8 +286,8 @@ class HMan:
                 f"{fs.bias_timeout_s} s each (force_sensor.bias_timeout_s) while biasing"
             )
         self.netft.set_bias(np.mean(np.asarray(gauges, dtype=float), axis=0))
-        assert self.netft.calibration is not None and self.netft.last_gauges is not None
-        return self.netft.calibration.wrench(self.netft.last_gauges, self.netft.bias)
+        cal = self.netft.calibration  # set: samples arrive only once it is (NetFtClient._sample)
+        return cal.wrench(gauges[-1], self.netft.bias)  # type: ignore[union-attr]
 
     def zero_encoders(self) -> None:
         """Declare the current pose the home pose (x⊥ = x∥ = 0)."""

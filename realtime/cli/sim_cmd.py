@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         emu.start()
         print(
             f"hman sim: emulating drives {[n.node_id for n in cfg.drives.nodes]} and the force sensor at "
-            f"0x{cfg.force_sensor.base_id:03X} on {args.interface} {args.channel}, object {args.object or 'none'}",
+            f"base 0x{cfg.force_sensor.base_id:02X} (ids 0x{cfg.force_sensor.base_id << 4:03X}-0x{(cfg.force_sensor.base_id << 4) + 15:03X}) on {args.interface} {args.channel}, object {args.object or 'none'}",
             flush=True,
         )
         reported = 0
