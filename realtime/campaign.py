@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from recognition.recording import META_STATUS, RecordingError, check_file, open_indexed
+from recording import META_STATUS, RecordingError, check_file, open_indexed
 
 DEFAULT_ACTIONS = ("tap", "indentation", "sliding")
 STOP_GRACE_S = 120.0  # how long a stopped campaign waits for running trials to close their files
@@ -48,6 +48,7 @@ class TrialSpec:
         """``hman run`` arguments for this trial (flat out on the built-in emulator)."""
         argv = ["--object", self.object, "--trial", str(self.trial), "--seed", str(self.seed)]
         argv += ["--actions", ",".join(self.actions), "--pace", "flat-out", "--record", str(self.path)]
+        argv.append("--force")  # the campaign re-records a trial it found unfinished
         if self.indentation_s is not None:
             argv += ["--indentation-s", repr(self.indentation_s)]
         if self.sliding_s is not None:

@@ -21,7 +21,7 @@ import numpy as np
 from estimation import DualEKF
 from hman_driver.config import HManConfig
 from hman_driver.config.loader import load_dataclass
-from recognition.recording import RESOLVED_CONFIG, Recording, RecordingError
+from recording import RESOLVED_CONFIG, Recording, RecordingError
 
 from .actions import ActionError, Context
 from .record import COLUMNS, INDEX, Series

@@ -14,6 +14,9 @@ FORBIDDEN = {
     "hman_driver": {"realtime", "estimation", "sim_backend", "recognition"},
     "estimation": {"can", "canopen", "realtime", "hman_driver", "sim_backend", "recognition"},
     "recognition": {"can", "canopen", "realtime", "sim_backend"},
+    # the recording format, its writer process, reader and recover: imported by the loop and by
+    # recognition, importing neither (hman_driver only for type annotations of the hand-off)
+    "recording": {"can", "canopen", "realtime", "recognition", "sim_backend"},
     "realtime": {"sim_backend", "recognition"},
     "sim_backend": {"realtime", "estimation", "recognition"},
 }
@@ -23,8 +26,9 @@ EXCEPT = {
     ("realtime", "sim_backend"): ("realtime/cli/", "realtime/bench/"),
     ("realtime", "recognition"): ("realtime/cli/",),
 }
-# The recording format is defined once, in recognition.recording; the recorder writes it.
-ALLOWED_MODULES = {("realtime", "recognition"): {"recognition.recording"}}
+# package → modules of a forbidden package it may import all the same (none today: the recording
+# format, which both realtime and recognition need, is the package ``recording`` of its own).
+ALLOWED_MODULES: dict[tuple[str, str], set[str]] = {}
 
 
 def imports(path: Path) -> set[str]:

@@ -18,9 +18,9 @@ import pytest
 from recorded import relaxed_config
 
 from realtime.cli import main
-from realtime.recorder.handoff import BATCH_CYCLES
 from realtime.replay import replay
-from recognition.recording import MAGIC, RecordingError, load
+from recording import MAGIC, RecordingError, load
+from recording.handoff import HANDOFF_CYCLES as BATCH_CYCLES
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LOSS_S = 0.25  # the bound: data lost on a SIGKILL

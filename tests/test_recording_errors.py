@@ -15,7 +15,7 @@ from mcap.writer import Writer
 from recorded import record_tap
 
 from realtime.cli import main
-from recognition.recording import RecordingError, load, recover
+from recording import RecordingError, load, recover
 
 HINT = "hman recover"
 
@@ -171,3 +171,42 @@ def test_recover_a_truncated_file_and_a_complete_one(
     assert "complete file" in capsys.readouterr().out
     copy = load(tmp_path / "copy.mcap")
     assert copy.counts == {**whole.counts} and copy.status == whole.status
+
+
+# ---------------------------------------------------------------------------- never destroy a recording
+def test_run_refuses_to_overwrite_an_existing_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    old = tmp_path / "old.mcap"
+    old.write_bytes(b"a recording someone needs")
+    code = main(["run", "--object", "sponge", "--actions", "tap", "--pace", "flat-out", "--record", str(old)])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert str(old) in err and "--force" in err and "Traceback" not in err
+    assert old.read_bytes() == b"a recording someone needs"
+
+
+def test_recover_refuses_an_existing_output_and_never_writes_over_its_input(
+    good: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cut = _truncated(good, tmp_path)
+    before = cut.read_bytes()
+    other = tmp_path / "other.mcap"
+    other.write_bytes(b"keep me")
+    assert main(["recover", str(cut), "-o", str(other)]) == 2
+    assert other.read_bytes() == b"keep me" and "--force" in capsys.readouterr().err
+    link = tmp_path / "link.mcap"
+    os.link(cut, link)  # a hard link to the input: the same file under another name
+    assert main(["recover", str(cut), "-o", str(link), "--force"]) == 2
+    assert "same file" in capsys.readouterr().err
+    assert cut.read_bytes() == before
+    assert main(["recover", str(cut), "-o", str(other), "--force"]) == 0
+    assert load(other).status is not None and cut.read_bytes() == before
+
+
+def test_every_tap_is_recorded_as_it_is_measured(tmp_path: Path) -> None:
+    """`--actions tap,tap` records two ψ (format 1 kept one), each written the cycle it was
+    measured rather than at the end (so a SIGKILL after a tap keeps it)."""
+    rec = load(record_tap(tmp_path, "sponge", "--actions", "tap,tap"))
+    assert [m["tap"] for m in rec.taps] == [0, 1]
+    assert rec.taps[0]["contact_time"] < rec.taps[1]["contact_time"]
+    assert all(m["ok"] and m["psi"] is not None for m in rec.taps)
+    assert rec.restitution == rec.taps[0]

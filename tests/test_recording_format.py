@@ -1,5 +1,6 @@
-"""The recording format (recognition.recording.schema): every loop column recorded, messages
-valid against their own JSON Schemas, exact round trips, no NaN in JSON, docs in step."""
+"""The recording format (recording.schema): every loop column recorded, JSON messages valid
+against their own JSON Schemas, batched CDR messages laid out as the CDR rules say and round
+tripping bit for bit, no NaN in JSON, docs in step."""
 
 from __future__ import annotations
 
@@ -9,23 +10,24 @@ import random
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
+from estimation.restitution import RestitutionResult
 from realtime.record import COLUMNS
-from realtime.recorder import wire
-from recognition.recording import (
-    CAN_FRAME,
+from recording import (
     CONTEXT,
     CYCLE_TOPICS,
     EVENTS,
     RESTITUTION,
+    RESTITUTION_FIELDS,
     STATUS,
     TOPICS,
-    CycleEncoder,
+    CycleBatchEncoder,
     can_frames_message,
     context_message,
+    decode_batch,
     decode_can_frames,
-    decode_cycle,
     event_message,
     from_time,
     json_schema,
@@ -35,19 +37,24 @@ from recognition.recording import (
     status_message,
     to_json,
     to_time,
+    wire,
 )
-from recognition.recording.schema import markdown_tables
+from recording.cdr import Encoder, Member, decode
+from recording.schema import markdown_tables, members
 
 ROOT = Path(__file__).resolve().parents[1]
-DERIVED = {
-    "qd1": 0.5,
-    "qd2": -0.25,
-    "drives_fresh": True,
-    "force_fresh": False,
-    "action_name": "tap",
-    "overrun": False,
-    "overruns": 3,
-}
+
+
+def derived(n: int) -> dict[str, Any]:
+    return {
+        "qd1": np.full(n, 0.5),
+        "qd2": np.full(n, -0.25),
+        "drives_fresh": np.ones(n),
+        "force_fresh": np.zeros(n),
+        "action_name": ["tap"] * n,
+        "overrun": np.zeros(n),
+        "overruns": np.arange(n, dtype=float),
+    }
 
 
 def validate(instance: Any, schema: dict[str, Any], path: str = "$") -> None:
@@ -115,89 +122,112 @@ def test_every_loop_column_is_recorded() -> None:
     """A column added to the loop record without a field here would silently not be recorded."""
     assert recorded_columns() == set(COLUMNS), (
         f"not recorded: {sorted(set(COLUMNS) - recorded_columns())}; "
-        f"unknown: {sorted(recorded_columns() - set(COLUMNS))} — add them to recognition/recording/schema.py"
+        f"unknown: {sorted(recorded_columns() - set(COLUMNS))} — add them to recording/schema.py"
     )
 
 
-def test_schemas_are_json_with_names_titles_and_unique_topics() -> None:
+def test_schemas_have_names_titles_and_unique_topics() -> None:
     assert len({t.topic for t in TOPICS}) == len(TOPICS)
     assert len({t.schema_name for t in TOPICS}) == len(TOPICS)
     for t in TOPICS:
+        assert t.topic.startswith("/hman/")
+        if t.batched:  # ros2msg text: one "type name" per line, comments after '#'
+            lines = [ln.split("#")[0].split() for ln in schema_bytes(t).decode().splitlines()]
+            assert [ln for ln in lines if ln] == [
+                [f"{m.type}{'[]' if m.sequence else ''}", m.name] for m in members(t)
+            ]
+            continue
         s = json.loads(schema_bytes(t))
         assert s["title"] == t.schema_name
         assert s["type"] == "object"
-        assert t.topic.startswith("/hman/")
         assert set(s["required"]) <= set(s["properties"])
         # Foxglove: times are {sec, nsec}
         assert s["properties"]["timestamp"]["required"] == ["sec", "nsec"]
 
 
-@pytest.mark.parametrize("seed", range(20))
-def test_cycle_messages_follow_their_schemas_and_round_trip_exactly(seed: int) -> None:
+def test_cdr_layout_follows_the_rules_written_by_hand() -> None:
+    """uint32 5, float64[] [1.5], bool[] [1, 0], string[] ["ab"]: header, alignment of each
+    member to its own size from the payload's start, counts as uint32, strings with their NUL."""
+    e = Encoder()
+    e.scalar("uint32", 5)
+    e.array("float64", np.array([1.5]))
+    e.array("bool", np.array([1, 0], dtype=np.uint8))
+    e.strings(["ab"])
+    expected = bytes.fromhex(
+        "00010000"  # CDR_LE encapsulation
+        "05000000"  # uint32 at payload offset 0
+        "01000000"  # float64[] count at 4
+        "000000000000f83f"  # 1.5 at 8 (aligned to 8)
+        "02000000"  # bool[] count at 16
+        "0100"  # the two bools at 20, 21
+        "0000"  # pad to 24
+        "01000000"  # string[] count at 24
+        "03000000616200"  # "ab" + NUL, length 3
+    )
+    assert e.bytes() == expected
+    ms = (Member("n", "uint32"), Member("x", "float64", True), Member("b", "bool", True), Member("s", "string", True))
+    back = decode(expected, ms)
+    assert back["n"] == 5 and back["x"].tolist() == [1.5] and back["b"].tolist() == [1, 0] and back["s"] == ["ab"]
+    with pytest.raises(ValueError, match="past the message"):
+        decode(expected[:12], ms)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_batches_round_trip_bit_for_bit(seed: int) -> None:
     rng = random.Random(seed)
-    row = random_row(rng)
-    enc = CycleEncoder(COLUMNS)
-    msgs = enc.encode(row, 1234, DERIVED)
+    n = rng.randrange(1, 101)
+    rows = np.array([random_row(rng) for _ in range(n)])
+    rows[0, COLUMNS.index("kappa")] = math.inf  # kept: binary has no null
+    msgs = CycleBatchEncoder(COLUMNS).encode(rows, 1234, derived(n))
     assert [t for t, _ in msgs] == [t.topic for t in CYCLE_TOPICS]
-    back: dict[str, float] = {}
-    for (topic, msg), spec in zip(msgs, CYCLE_TOPICS, strict=True):
-        text = to_json(msg)
-        assert b"NaN" not in text and b"Infinity" not in text
-        parsed = json.loads(text)
-        validate(parsed, json_schema(spec))
-        back.update(decode_cycle(topic, parsed))
+    back: dict[str, np.ndarray] = {}
+    for topic, data in msgs:
+        cycles, vals = decode_batch(topic, data)
+        assert cycles.tolist() == list(range(1234, 1234 + n))
+        back.update(vals)
+    ints = {f.column for t in CYCLE_TOPICS for f in t.fields if f.kind != "number" and f.column}
     for i, name in enumerate(COLUMNS):
-        if name == "wall":
-            continue  # carried by the message log time
-        v = row[i]
-        if name == "t":
-            assert back["t"] == pytest.approx(v, abs=1e-9)
-        elif math.isnan(v):
-            assert math.isnan(back[name]), name
-        else:
-            assert back[name] == v, name  # bit-exact: replay depends on it
-    assert back["qd1"] == 0.5 and back["drives_fresh"] == 1.0 and back["force_fresh"] == 0.0
-    assert back["overruns"] == 3.0
+        v = rows[:, i]
+        if name in ints:  # integers and flags: NaN → 0
+            want = np.where(np.isfinite(v), v, 0.0)
+            if name in ("sat_n", "sat_t", "contact", "healthy", "fresh"):
+                want = (want != 0).astype(float)
+            assert back[name].tolist() == want.tolist(), name
+        else:  # bit-exact, NaN and inf included: replay depends on it
+            assert back[name].tobytes() == np.ascontiguousarray(v).tobytes(), name
+    assert back["kappa"][0] == math.inf
+    assert back["qd1"].tolist() == [0.5] * n and back["overruns"].tolist() == list(range(n))
 
 
-def test_infinities_become_null() -> None:
-    row = list(random_row(random.Random(1), nan_every=10**9))
-    row[COLUMNS.index("kappa")] = math.inf
-    row[COLUMNS.index("x_n")] = -math.inf
-    msgs = dict(CycleEncoder(COLUMNS).encode(tuple(row), 0, DERIVED))
-    assert msgs["/hman/dekf"]["kappa"] is None
-    assert msgs["/hman/robot_state"]["x_normal"] is None
+def test_restitution_carries_every_field_of_the_result() -> None:
+    """The list is derived from estimation.RestitutionResult: a field added there is recorded."""
+    names = [f.name for f in __import__("dataclasses").fields(RestitutionResult)]
+    assert list(RESTITUTION_FIELDS) == names
+    props = json_schema(RESTITUTION)["properties"]
+    assert set(names) <= set(props)
+    for k in ("poisson_ratio", "rebound_velocity", "rebound_window", "tail_time_constant", "tail_correction"):
+        assert k in props  # the five the hand-kept list of format 1 had lost
 
 
 def test_other_messages_follow_their_schemas() -> None:
-    msg = can_frames_message(
-        1.234, 1234, [(1.7e9 + 0.5, 0x181, True, b"\x01\x02\xff"), (1.7e9, 0x80, False, b"")]
-    )
-    validate(json.loads(to_json(msg)), json_schema(CAN_FRAME))
-    assert msg["frames"][0]["data"] == "AQL/"  # base64
-    frames = decode_can_frames(json.loads(to_json(msg)))
-    t, cyc, ft, can_id, rx, data = frames[0]
-    assert (cyc, can_id, rx, data) == (1234, 0x181, True, b"\x01\x02\xff")
-    assert ft == pytest.approx(1.7e9 + 0.5, abs=1e-6) and t == pytest.approx(1.234)
-    assert frames[1][3:] == (0x80, False, b"")
+    frames = [(1234, 1.7e9 + 0.5, 0x181, True, b"\x01\x02\xff"), (1235, 1.7e9, 0x80, False, b"")]
+    data = can_frames_message(frames)
+    back = decode_can_frames(data, 1e-3)
+    t, cyc, ft, can_id, rx, payload = back[0]
+    assert (cyc, ft, can_id, rx, payload) == (1234, 1.7e9 + 0.5, 0x181, True, b"\x01\x02\xff")
+    assert t == pytest.approx(1.234)
+    assert back[1][1:] == (1235, 1.7e9, 0x80, False, b"")
     validate(event_message(1.0, 1000, "action", "tap", "impact"), json_schema(EVENTS))
     validate(json.loads(to_json(context_message(1.0, 1, 0.03, None))), json_schema(CONTEXT))
-    rest = {
-        "psi": 0.5,
-        "impulse_ratio": math.nan,
-        "contact_time": 3.9,
-        "separation_time": None,
-        "t_minus": 3.8,
-        "t0": 3.95,
-        "t_plus": 3.99,
-        "impact_velocity": 0.05,
-        "velocity_at_t0": 0.0,
-        "restoration_impulse": 0.01,
-        "deformation_momentum": 0.05,
-        "reason": "",
-        "ok": True,
-    }
-    validate(json.loads(to_json(restitution_message(rest))), json_schema(RESTITUTION))
+    rest = RestitutionResult(
+        psi=0.5, impulse_ratio=math.nan, poisson_ratio=0.4, contact_time=3.9, separation_time=None,
+        t_minus=3.8, t0=3.95, t_plus=3.99, impact_velocity=0.05, rebound_velocity=-0.02,
+        rebound_window=(3.991, 4.01), tail_time_constant=0.01, tail_correction=0.001,
+        velocity_at_t0=0.0, restoration_impulse=0.01, deformation_momentum=0.05,
+    )
+    msg = json.loads(to_json(restitution_message({**__import__("dataclasses").asdict(rest), "ok": rest.ok}, tap=1)))
+    validate(msg, json_schema(RESTITUTION))
+    assert msg["impulse_ratio"] is None and msg["rebound_window"] == [3.991, 4.01] and msg["tap"] == 1
     timing = {
         "rate_hz": 1000.0,
         "cycles": 5,
@@ -228,13 +258,13 @@ def test_docs_list_every_topic_and_field() -> None:
     generated ones."""
     doc = (ROOT / "docs" / "recording.md").read_text(encoding="utf-8")
     assert markdown_tables() in doc, (
-        "docs/recording.md is out of step with recognition/recording/schema.py; regenerate the tables with "
-        'python -c "from recognition.recording.schema import markdown_tables as m; print(m())"'
+        "docs/recording.md is out of step with recording/schema.py; regenerate the tables with "
+        'python -c "from recording.schema import markdown_tables as m; print(m())"'
     )
 
 
 def test_the_hand_off_buffer_holds_a_batch_of_cycles_with_their_frames() -> None:
-    from realtime.recorder.handoff import BATCH_CYCLES
+    from recording.handoff import HANDOFF_CYCLES as BATCH_CYCLES
 
     cyc = wire.cycle_struct(len(COLUMNS))
     need = BATCH_CYCLES * (cyc.size + 12 * wire.FRAME.size) + wire.EVENT.size + wire.EVENT_TEXT_MAX

@@ -13,7 +13,7 @@ import pytest
 from mcap.reader import make_reader
 from recorded import record_tap
 
-from recognition.recording import TOPICS, load
+from recording import TOPICS, load
 
 TS = Path(__file__).resolve().parent / "mcap_ts"
 
@@ -30,13 +30,16 @@ def test_python_mcap_indexed_reader(recording: Path) -> None:
         assert summary is not None and summary.statistics is not None
         schemas = {s.name: s for s in summary.schemas.values()}
         for t in TOPICS:
-            assert schemas[t.schema_name].encoding == "jsonschema"
-            json.loads(schemas[t.schema_name].data)
+            assert schemas[t.schema_name].encoding == ("ros2msg" if t.batched else "jsonschema")
+            if not t.batched:
+                json.loads(schemas[t.schema_name].data)
         counts: dict[str, int] = {}
         last = 0
         for _schema, channel, message in reader.iter_messages():  # log-time order across chunks
-            assert channel.message_encoding == "json"
-            json.loads(message.data)
+            if channel.message_encoding == "json":
+                json.loads(message.data)
+            else:
+                assert channel.message_encoding == "cdr" and message.data[:4] == b"\x00\x01\x00\x00"
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             assert message.log_time >= last
             last = message.log_time
@@ -50,7 +53,8 @@ def _node_ready() -> str | None:
     node, npm = shutil.which("node"), shutil.which("npm")
     if node is None:
         return "node is not installed"
-    if (TS / "node_modules" / "@mcap" / "core").is_dir() and (TS / "node_modules" / "fzstd").is_dir():
+    need = ("@mcap/core", "fzstd", "@foxglove/rosmsg", "@foxglove/rosmsg2-serialization")
+    if all((TS / "node_modules" / n).is_dir() for n in need):
         return None
     if npm is None:
         return "npm is not installed (needed once to install @mcap/core into tests/mcap_ts)"
@@ -90,14 +94,25 @@ def test_typescript_mcap_core_reader(recording: Path) -> None:
     for t in TOPICS:
         ch = ts["channels"][t.topic]
         assert ch == {
-            "messageEncoding": "json",
+            "messageEncoding": t.message_encoding,
             "schemaName": t.schema_name,
-            "schemaEncoding": "jsonschema",
+            "schemaEncoding": t.schema_encoding,
             "schemaTitle": t.schema_name,
         }
     assert ts["metadata"]["hman.trial"] == rec.trial
     assert ts["metadata"]["hman.status"]["status"] == "completed"
     assert ts["attachments"] == {k: len(v) for k, v in rec.attachments.items()}
+    # Foxglove's ROS 2 reader decodes the batches to the values our reader gives
     first = ts["first"]["/hman/robot_state"]
-    assert first["cycle"] == int(rec["cycle"][0]) and first["x_normal"] == rec["x_n"][0]
-    assert ts["first"]["/hman/can"]["frames"][0]["direction"] in ("rx", "tx")
+    n = len(first["t"])
+    assert first["first_cycle"] == int(rec["cycle"][0])
+    assert first["x_normal"] == rec["x_n"][:n].tolist()
+    assert first["statusword1"] == rec["sw1"][:n].astype(int).tolist()
+    assert first["drives_fresh"] == [bool(v) for v in rec["drives_fresh"][:n]]
+    assert ts["first"]["/hman/command"]["action_name"][0] == rec.sequence[int(rec["action"][0])]
+    assert ts["first"]["/hman/dekf"]["kappa"] == rec["kappa"][:n].tolist()
+    for t in TOPICS:
+        if t.per_cycle:
+            assert ts["samples"][t.topic] == len(rec)  # every cycle, in the batches
+    can = ts["first"]["/hman/can"]
+    assert len(can["data"]) == 8 * len(can["id"]) and set(can["rx"]) <= {True, False}

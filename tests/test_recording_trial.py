@@ -21,10 +21,10 @@ from hman_driver.config import config_dir, default_config_path, load_config
 from realtime.cli import main
 from realtime.cli.common import target
 from realtime.record import COLUMNS
-from realtime.recorder import Recorder, config_attachments, trial_metadata
 from realtime.replay import replay
 from realtime.trial import Trial, TrialResult
-from recognition.recording import CYCLE_TOPICS, RESOLVED_CONFIG, Recording, load
+from realtime.trial_meta import config_attachments, trial_metadata
+from recording import BATCH_CYCLES, CYCLE_TOPICS, RESOLVED_CONFIG, Recorder, Recording, decode_batch, load
 
 OVERRIDES = {"actions": {"indentation": {"duration_s": 1.0}}, **HEARTBEAT}
 ACTIONS = ["tap", "indentation"]
@@ -50,6 +50,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Run:
     with target(args, cfg) as tgt:
         rec = Recorder(
             path,
+            columns=COLUMNS,
             metadata=trial_metadata(
                 obj="sponge",
                 trial=1,
@@ -91,10 +92,19 @@ def test_every_channel_has_the_expected_number_of_messages(run: Run) -> None:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics is not None
     counts = {summary.channels[c].topic: k for c, k in summary.statistics.channel_message_counts.items()}
+    # batches of at most BATCH_CYCLES cycles (shorter where a chunk was finished): far fewer
+    # messages than cycles, the same number on every per-cycle topic and for the frames
+    batches = counts[CYCLE_TOPICS[0].topic]
+    assert -(-n // BATCH_CYCLES) <= batches < n // 10
     for t in CYCLE_TOPICS:
-        assert counts[t.topic] == n, t.topic  # one per cycle, at 1 kHz of robot time
-    # one message per cycle with its frames, one more with those after the last cycle
-    assert counts["/hman/can"] == n + 1
+        assert counts[t.topic] == batches, t.topic
+    assert counts["/hman/can"] == batches
+    for t in CYCLE_TOPICS:  # every cycle in them, once, in order
+        with run.path.open("rb") as f:
+            cycles = np.concatenate(
+                [decode_batch(t.topic, m.data)[0] for _, _, m in make_reader(f).iter_messages(topics=[t.topic])]
+            )
+        assert cycles.tolist() == list(range(int(cycles[0]), int(cycles[0]) + n)), t.topic
     assert run.rec.frames is not None and len(run.rec.frames) == run.frames  # every frame, both ways
     loop_events = sum(1 for e in run.rec.events if e["source"] in ("action", "supervisor"))
     assert loop_events == len(run.result.events)
@@ -124,16 +134,19 @@ def test_loaded_columns_equal_the_loop_records(run: Run) -> None:
     assert np.all(np.isfinite(run.rec["qd1"]))
 
 
-def test_log_times_are_the_cycles_wall_clock(run: Run) -> None:
+def test_log_times_are_the_first_cycles_wall_clock(run: Run) -> None:
+    """A batch's log time is its first cycle's wall clock; every cycle's is in `wall`."""
     with run.path.open("rb") as f:
         reader = make_reader(f)
         walls = {}
         for _, _ch, msg in reader.iter_messages(topics=["/hman/timing"]):
-            walls[json.loads(msg.data)["cycle"]] = msg.log_time
+            walls[int(decode_batch("/hman/timing", msg.data)[0][0])] = msg.log_time
     cyc = run.rec["cycle"].astype(int)
-    lt = np.array([walls[c] for c in cyc], dtype=float) * 1e-9
-    np.testing.assert_allclose(lt, run.result.series["wall"], atol=1e-6, rtol=0)
-    assert np.all(np.diff(lt) >= 0)
+    series_wall = dict(zip(cyc.tolist(), run.result.series["wall"].tolist(), strict=True))
+    lt = np.array(sorted(walls.items()), dtype=float)
+    np.testing.assert_allclose(lt[:, 1] * 1e-9, [series_wall[int(c)] for c in lt[:, 0]], atol=1e-6, rtol=0)
+    assert np.all(np.diff(lt[:, 1]) >= 0)
+    assert run.rec["wall"].tolist() == run.result.series["wall"].tolist()  # bit for bit
 
 
 def test_frames_both_ways(run: Run) -> None:
@@ -241,7 +254,7 @@ def test_a_recorder_that_falls_behind_is_counted_not_silent(tmp_path: Path) -> N
     """Stop the recorder process: the pipe fills, the backlog fills, the rest is dropped; every
     record is accounted for (received + dropped = sent) and the status says so."""
     path = tmp_path / "behind.mcap"
-    rec = Recorder(path, backlog_cycles=200).start()
+    rec = Recorder(path, columns=COLUMNS, backlog_cycles=200).start()
     rec.begin(None, sequence=["x"], period_s=1e-3)
     pid = rec.ready["pid"]
     os.kill(pid, signal.SIGSTOP)

@@ -12,10 +12,11 @@ import numpy as np
 
 from hman_driver.config import load_scenario
 from hman_driver.robot import HMan
+from recording import Recorder, recorder_priority
 
 from ..actions.trajectory import Trajectory
 from ..clock import sleep_reference
-from ..recorder import Recorder, recorder_priority
+from ..record import COLUMNS
 from ..stats import Quantiles
 from ..trial import Trial, dekf_params
 
@@ -45,6 +46,7 @@ def stack_loop(duration_s: float, scenario: str = "paper_stiff", record: Path | 
     rec = (
         Recorder(
             record,
+            columns=COLUMNS,
             metadata={"object": scenario, "pace": "realtime"},
             loop_cpu=cfg.loop.cpu,
             rt_priority=recorder_priority(cfg),

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from recognition.recording import (
+from recording import (
     META_RECOVERED,
     META_STATUS,
     META_TRIAL,
@@ -52,6 +52,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     c.add_argument("file", metavar="IN")
     c.add_argument("-o", "--output", metavar="OUT", help="default: IN with .recovered.mcap")
+    c.add_argument("--force", action="store_true", help="replace OUT if it exists (never IN itself)")
     c.set_defaults(func=recover_cmd)
 
 
@@ -272,7 +273,7 @@ def recover_cmd(args: argparse.Namespace) -> int:
     src = Path(args.file)
     out = Path(args.output) if args.output else src.with_name(src.stem + ".recovered.mcap")
     try:
-        rep = recover(src, out)
+        rep = recover(src, out, force=args.force)
     except RecordingError as exc:
         return _fail("recover", exc)
     print(rep.line())

@@ -20,7 +20,7 @@ from .common import Target, add_bus_args, load, target
 
 if TYPE_CHECKING:
     # The recorder (and the recording format under it) is imported when a run records.
-    from ..recorder import Recorder, RecorderReport
+    from recording import Recorder, RecorderReport
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -48,6 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="MCAP file to record the trial to (default: recordings/<object>-<UTC time>.mcap)",
     )
     rec.add_argument("--no-record", action="store_true", help="do not record the trial")
+    p.add_argument("--force", action="store_true", help="overwrite the --record file if it exists")
     p.add_argument(
         "--progress",
         type=float,
@@ -82,7 +83,7 @@ def recording_path(args: argparse.Namespace) -> Path | None:
         return None
     if args.record:
         return Path(args.record)
-    from ..recorder import default_path
+    from ..trial_meta import default_path
 
     path = default_path(args.object)
     k = 1
@@ -96,7 +97,10 @@ def make_recorder(
     args: argparse.Namespace, cfg: HManConfig, tgt: Target, actions: list[str], path: Path
 ) -> Recorder:
     """The recorder for this run, started (its process spawns while the robot is set up)."""
-    from ..recorder import Recorder, config_attachments, recorder_priority, trial_metadata
+    from recording import Recorder, recorder_priority
+
+    from ..record import COLUMNS
+    from ..trial_meta import config_attachments, trial_metadata
 
     emulated = tgt.emulator is not None
     seed = args.seed if args.seed is not None else (cfg.plant.seed if emulated else None)
@@ -111,10 +115,13 @@ def make_recorder(
         cfg=cfg,
         config_path=args.config,
     )
+    if path.exists() and not getattr(args, "force", False):
+        raise RunError(f"{path} exists: refusing to overwrite a recording; give another --record path or add --force")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.open("wb").close()  # fail here, before the robot moves, if the file cannot be written
     rec = Recorder(
         path,
+        columns=COLUMNS,
         metadata=meta,
         attachments=config_attachments(cfg, args.config, emulated),
         blocking=args.pace == "flat-out",  # nobody waits on a deadline: back-pressure, never drop
@@ -227,7 +234,7 @@ def run_trial(
                     on_cycle = with_progress(on_cycle, args.progress)
                 trial = Trial(robot, cfg, actions, pace=args.pace, status=status, on_cycle=on_cycle)
                 if recorder is not None:
-                    from ..recorder import RecorderError
+                    from recording import RecorderError
 
                     try:
                         recorder.begin(robot, trial)

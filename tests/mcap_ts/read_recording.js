@@ -1,12 +1,25 @@
 // Opens an HMan recording with the TypeScript MCAP reader (@mcap/core, indexed API) and prints
 // what it found as one JSON object: per-topic message counts, schema names and encodings, the
-// first message of each topic (parsed JSON), metadata and attachment names/sizes.
+// first message of each topic (JSON parsed; ros2msg/cdr decoded with Foxglove's own
+// @foxglove/rosmsg parser and @foxglove/rosmsg2-serialization reader, as Foxglove does), the
+// number of samples in all batches of each CDR topic, metadata and attachment names/sizes.
 // Run by tests/test_recording_interop.py:  node read_recording.js FILE.mcap
 "use strict";
 
 const fs = require("node:fs/promises");
 const { McapIndexedReader } = require("@mcap/core");
 const { decompress } = require("fzstd");
+const { parse: parseMsg } = require("@foxglove/rosmsg");
+const { MessageReader } = require("@foxglove/rosmsg2-serialization");
+
+// typed arrays and bigints → plain JSON values
+function plain(v) {
+  if (typeof v === "bigint") return Number(v);
+  if (ArrayBuffer.isView(v)) return Array.from(v, plain);
+  if (Array.isArray(v)) return v.map(plain);
+  if (v && typeof v === "object") return Object.fromEntries(Object.entries(v).map(([k, x]) => [k, plain(x)]));
+  return v;
+}
 
 async function main() {
   const path = process.argv[2];
@@ -28,6 +41,18 @@ async function main() {
     },
   });
   const text = new TextDecoder();
+  const readers = new Map();
+  const decode = (ch, data) => {
+    if (ch.messageEncoding === "json") return JSON.parse(text.decode(data));
+    let r = readers.get(ch.id);
+    if (!r) {
+      const schema = reader.schemasById.get(ch.schemaId);
+      r = new MessageReader(parseMsg(text.decode(schema.data), { ros2: true }));
+      readers.set(ch.id, r);
+    }
+    return r.readMessage(data);
+  };
+  const samples = {};
   const counts = {};
   const first = {};
   let lastLogTime = 0n;
@@ -35,7 +60,12 @@ async function main() {
   for await (const msg of reader.readMessages({ validateCrcs: true })) {
     const ch = reader.channelsById.get(msg.channelId);
     counts[ch.topic] = (counts[ch.topic] ?? 0) + 1;
-    if (!(ch.topic in first)) first[ch.topic] = JSON.parse(text.decode(msg.data));
+    const m = decode(ch, msg.data);
+    if (!(ch.topic in first)) first[ch.topic] = plain(m);
+    if (ch.messageEncoding === "cdr") {
+      const n = (m.t ?? m.cycle).length;
+      samples[ch.topic] = (samples[ch.topic] ?? 0) + n;
+    }
     if (msg.logTime < lastLogTime) ordered = false;
     lastLogTime = msg.logTime;
   }
@@ -46,7 +76,8 @@ async function main() {
       messageEncoding: ch.messageEncoding,
       schemaName: schema?.name ?? "",
       schemaEncoding: schema?.encoding ?? "",
-      schemaTitle: schema ? JSON.parse(text.decode(schema.data)).title : "",
+      schemaTitle:
+        schema && schema.encoding === "jsonschema" ? JSON.parse(text.decode(schema.data)).title : schema?.name ?? "",
     };
   }
   const metadata = {};
@@ -62,6 +93,7 @@ async function main() {
       counts,
       channels,
       first,
+      samples,
       metadata,
       attachments,
       ordered,

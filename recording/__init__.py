@@ -1,16 +1,29 @@
-"""The HMan recording format (MCAP, JSON messages with JSON Schemas), defined once.
+"""HMan recordings (MCAP): the one home of the format, its writer and its readers.
 
-* :mod:`.schema` — topics, schema names, JSON Schemas, record ↔ JSON message helpers
+* :mod:`.schema` — topics, schema names, schemas, record ↔ message helpers
 * :mod:`.reader` — :func:`load` a finished recording into arrays; :class:`RecordingError`
 * :mod:`.recover` — :func:`recover` a truncated recording into a valid, indexed file
+* :mod:`.handoff` — the loop's side: :class:`Recorder` packs cycles and frames into a buffer
+  and hands it to the recorder process over a non-blocking pipe (:mod:`.wire`)
+* :mod:`.process` / :mod:`.writer` — the recorder process and its MCAP writing
 
-This is the one module of ``recognition`` that ``realtime`` imports (its recorder writes this
-format). Topics and fields are documented in docs/recording.md.
+``realtime`` (the loop records) and ``recognition`` (it reads) both import this package; it
+imports neither (tests/test_architecture.py). Topics and fields are documented in
+docs/recording.md.
 """
 
+from .handoff import (
+    FLUSH_INTERVAL_S,
+    Recorder,
+    RecorderError,
+    RecorderReport,
+    motor_velocity_matrix,
+    recorder_priority,
+)
 from .reader import MAGIC, Recording, RecordingError, check_file, load, open_indexed, recover_hint
 from .recover import RecoverReport, recover
 from .schema import (
+    BATCH_CYCLES,
     CAN_FRAME,
     COMMAND,
     CONTEXT,
@@ -24,6 +37,7 @@ from .schema import (
     META_TRIAL,
     RESOLVED_CONFIG,
     RESTITUTION,
+    RESTITUTION_FIELDS,
     ROBOT_STATE,
     SCHEMA_ENCODING,
     STATUS,
@@ -31,17 +45,18 @@ from .schema import (
     TOPIC_BY_NAME,
     TOPICS,
     WRENCH,
-    CycleEncoder,
+    CycleBatchEncoder,
     Field,
     Topic,
     can_frames_message,
     clean,
     context_message,
+    decode_batch,
     decode_can_frames,
-    decode_cycle,
     event_message,
     from_time,
     json_schema,
+    members,
     num,
     recorded_columns,
     restitution_message,
@@ -54,12 +69,14 @@ from .schema import (
 )
 
 __all__ = [
+    "BATCH_CYCLES",
     "CAN_FRAME",
     "COMMAND",
     "CONTEXT",
     "CYCLE_TOPICS",
     "DEKF",
     "EVENTS",
+    "FLUSH_INTERVAL_S",
     "FORMAT_VERSION",
     "MAGIC",
     "MESSAGE_ENCODING",
@@ -68,6 +85,7 @@ __all__ = [
     "META_TRIAL",
     "RESOLVED_CONFIG",
     "RESTITUTION",
+    "RESTITUTION_FIELDS",
     "ROBOT_STATE",
     "SCHEMA_ENCODING",
     "STATUS",
@@ -75,8 +93,11 @@ __all__ = [
     "TOPICS",
     "TOPIC_BY_NAME",
     "WRENCH",
-    "CycleEncoder",
+    "CycleBatchEncoder",
     "Field",
+    "Recorder",
+    "RecorderError",
+    "RecorderReport",
     "Recording",
     "RecordingError",
     "RecoverReport",
@@ -85,15 +106,18 @@ __all__ = [
     "check_file",
     "clean",
     "context_message",
+    "decode_batch",
     "decode_can_frames",
-    "decode_cycle",
     "event_message",
     "from_time",
     "json_schema",
     "load",
+    "members",
+    "motor_velocity_matrix",
     "num",
     "open_indexed",
     "recorded_columns",
+    "recorder_priority",
     "recover",
     "recover_hint",
     "restitution_message",

@@ -15,21 +15,21 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from recognition.recording import (
+from .schema import (
+    BATCH_CYCLES,
     CAN_FRAME,
     CONTEXT,
     EVENTS,
     FORMAT_VERSION,
-    MESSAGE_ENCODING,
     META_STATUS,
     META_TRIAL,
     RESTITUTION,
-    SCHEMA_ENCODING,
     STATUS,
     TOPICS,
-    CycleEncoder,
+    CycleBatchEncoder,
     can_frames_message,
     context_message,
     event_message,
@@ -40,7 +40,6 @@ from recognition.recording import (
     to_json,
     to_ns,
 )
-
 from .wire import FL_RX
 
 CONTACT_DEBOUNCE = 10  # cycles a contact change must persist before it becomes an event
@@ -69,6 +68,7 @@ class RecordingWriter:
         self.unflushed = 0
         self.cycles = self.frames = self.events = self.messages = 0
         self.events_from_loop = 0
+        self.taps = 0  # restitution messages written
         self.lag_max = 0.0
         self.flush_max = 0.0
         self.missing: list[tuple[int, int]] = []  # gaps in the loop's sequence numbers
@@ -79,7 +79,7 @@ class RecordingWriter:
         """Metadata, attachments, schemas and channels; on disk before the first cycle."""
         self.period = float(info["period_s"])
         self.columns: list[str] = list(info["columns"])
-        self.encoder = CycleEncoder(self.columns)
+        self.encoder = CycleBatchEncoder(self.columns)
         idx = {c: i for i, c in enumerate(self.columns)}
         self.i_t, self.i_wall, self.i_lat, self.i_comp = (
             idx["t"],
@@ -105,8 +105,8 @@ class RecordingWriter:
         for name, media_type, data in attachments:
             self._w.add_attachment(t_create, t_create, name, media_type, data)
         for t in TOPICS:
-            sid = self._w.register_schema(t.schema_name, SCHEMA_ENCODING, schema_bytes(t))
-            self.channels[t.topic] = self._w.register_channel(t.topic, MESSAGE_ENCODING, sid, {"doc": t.doc})
+            sid = self._w.register_schema(t.schema_name, t.schema_encoding, schema_bytes(t))
+            self.channels[t.topic] = self._w.register_channel(t.topic, t.message_encoding, sid, {"doc": t.doc})
         self._f.flush()
         # state of the derived fields and events
         self.overruns = 0
@@ -116,7 +116,12 @@ class RecordingWriter:
         self.last_wall = 0.0
         self.first_cycle: int | None = None
         self.walls = array("d")
-        self.pending_frames: list[tuple[float, int, bool, bytes]] = []
+        self.pending_frames: list[tuple[float, int, bool, bytes]] = []  # of the cycle to come
+        # the batch being collected: consecutive cycles' records, flags, and their frames
+        self.batch_rows: list[Sequence[float]] = []
+        self.batch_flags: list[int] = []
+        self.batch_frames: list[tuple[int, float, int, bool, bytes]] = []
+        self.batch_first = 0
         self.action: int | None = None
         self.contact = False
         self.contact_streak: tuple[int, float, float, float] | None = None
@@ -124,7 +129,10 @@ class RecordingWriter:
 
     # ------------------------------------------------------------------ messages
     def _add(self, topic: str, msg: Mapping[str, Any], log_ns: int) -> None:
-        self._w.add_message(self.channels[topic], log_ns, to_json(msg), log_ns)
+        self._add_bytes(topic, to_json(msg), log_ns)
+
+    def _add_bytes(self, topic: str, data: bytes, log_ns: int) -> None:
+        self._w.add_message(self.channels[topic], log_ns, data, log_ns)
         self.unflushed += 1
         self.messages += 1
 
@@ -149,30 +157,61 @@ class RecordingWriter:
         cyc = round(t / self.period)
         if self.first_cycle is None:
             self.first_cycle = cyc
+        if self.batch_rows and cyc != self.batch_first + len(self.batch_rows):
+            self.write_batch()  # a batch holds consecutive cycles only
+        if not self.batch_rows:
+            self.batch_first = cyc
+        self.batch_rows.append(row)
+        self.batch_flags.append(flags)
+        if self.pending_frames:
+            self.batch_frames.extend((cyc, ft, i, rx, d) for ft, i, rx, d in self.pending_frames)
+            self.pending_frames = []
         self.walls.append(wall)
         self.last_cycle, self.last_t, self.last_wall = cyc, t, wall
-        log_ns = to_ns(wall)
-        vn, vt = row[self.i_vn], row[self.i_vt]
-        m = self.qd
-        overrun = row[self.i_lat] + row[self.i_comp] > self.period
-        self.overruns += overrun
+        self.cycles += 1
         ai = int(row[self.i_act]) if row[self.i_act] == row[self.i_act] else -1
-        extra = {
+        self._derived_events(row, ai, cyc, t, wall)
+        if len(self.batch_rows) >= BATCH_CYCLES:
+            self.write_batch()
+
+    def write_batch(self) -> None:
+        """The collected cycles (and their frames) as one message per per-cycle topic and one of
+        CAN frames; log time = the first cycle's wall clock."""
+        if not self.batch_rows and not self.batch_frames:
+            return
+        if self.batch_rows:
+            rows = np.asarray(self.batch_rows, dtype=float)
+            log_ns = to_ns(float(rows[0, self.i_wall]))
+            for topic, data in self.encoder.encode(rows, self.batch_first, self._derived(rows)):
+                self._add_bytes(topic, data, log_ns)
+        else:  # frames after the last cycle only
+            log_ns = to_ns(self.batch_frames[0][1])
+        if self.batch_frames:
+            self._add_bytes(CAN_FRAME.topic, can_frames_message(self.batch_frames), log_ns)
+        self.batch_rows, self.batch_flags, self.batch_frames = [], [], []
+
+    def _derived(self, rows: np.ndarray) -> dict[str, Any]:
+        """The fields the recorder derives, for a batch (the same double arithmetic as the loop)."""
+        m = self.qd
+        vn, vt = rows[:, self.i_vn], rows[:, self.i_vt]
+        flags = np.asarray(self.batch_flags, dtype=np.int64)
+        overrun = rows[:, self.i_lat] + rows[:, self.i_comp] > self.period
+        overruns = self.overruns + np.cumsum(overrun)
+        self.overruns = int(overruns[-1])
+        act = rows[:, self.i_act]
+        seq = self.sequence
+        names = [
+            seq[int(a)] if a == a and 0 <= int(a) < len(seq) else "" for a in act.tolist()
+        ]
+        return {
             "qd1": m[0] * vn + m[1] * vt,
             "qd2": m[2] * vn + m[3] * vt,
-            "drives_fresh": bool(flags & 1),
-            "force_fresh": bool(flags & 2),
-            "action_name": self.sequence[ai] if 0 <= ai < len(self.sequence) else "",
-            "overrun": overrun,
-            "overruns": self.overruns,
+            "drives_fresh": (flags & 1).astype(float),
+            "force_fresh": ((flags & 2) > 0).astype(float),
+            "action_name": names,
+            "overrun": overrun.astype(float),
+            "overruns": overruns.astype(float),
         }
-        for topic, msg in self.encoder.encode(row, cyc, extra):
-            self._add(topic, msg, log_ns)
-        if self.pending_frames:
-            self._add(CAN_FRAME.topic, can_frames_message(t, cyc, self.pending_frames), log_ns)
-            self.pending_frames = []
-        self.cycles += 1
-        self._derived_events(row, ai, cyc, t, wall)
 
     def _derived_events(self, row: Sequence[float], ai: int, cyc: int, t: float, wall: float) -> None:
         if ai != self.action:
@@ -219,6 +258,16 @@ class RecordingWriter:
         t = self.last_t
         self._event(t, self.last_cycle or 0, self.last_wall, source, action, what)
 
+    def restitution(self, result: Mapping[str, Any], counted: bool = True) -> None:
+        """A tap's estimate (``dataclasses.asdict(RestitutionResult)`` + ``ok``, ``tap``), written
+        when the loop measured it."""
+        if counted:
+            self.events_from_loop += 1
+        ct = result.get("contact_time")
+        wall = self.wall_of(ct) if isinstance(ct, float) and math.isfinite(ct) else self.last_wall
+        self._add(RESTITUTION.topic, restitution_message(result, int(result.get("tap", self.taps))), to_ns(wall))
+        self.taps += 1
+
     def context(self, surface_x: float, kappa_probe: float) -> None:
         """The trial context changed during the current cycle (NaN = not set)."""
         self.events_from_loop += 1
@@ -241,11 +290,10 @@ class RecordingWriter:
         """The closing records: frames after the last cycle, the restitution result, the status.
         ``end`` is the loop's END record, or None when the loop vanished without one."""
         next_cycle = (self.last_cycle + 1) if self.last_cycle is not None else 0
-        t_next = next_cycle * self.period
-        if self.pending_frames:  # zero torque etc. after the last cycle
-            log_ns = to_ns(self.pending_frames[0][0])
-            self._add(CAN_FRAME.topic, can_frames_message(t_next, next_cycle, self.pending_frames), log_ns)
+        # zero torque etc. after the last cycle: with the last batch, as the cycle after it
+        self.batch_frames.extend((next_cycle, ft, i, rx, d) for ft, i, rx, d in self.pending_frames)
         self.pending_frames.clear()
+        self.write_batch()
         if end is None:
             status, reason = (
                 "aborted",
@@ -263,10 +311,8 @@ class RecordingWriter:
                 self.last_t, self.last_cycle or 0, self.last_wall, "trial", self.sequence[self.action], what
             )
         rest = end.get("restitution") if end else None
-        if rest:
-            ct = rest.get("contact_time")
-            wall = self.wall_of(ct) if isinstance(ct, float) and math.isfinite(ct) else self.last_wall
-            self._add(RESTITUTION.topic, restitution_message(rest), to_ns(wall))
+        if rest and not self.taps:
+            self.restitution(rest, counted=False)
         handed = int(sent.get("cycles_sent", self.seq_next))
         if handed > self.seq_next:  # the last records never came (dropped at the end)
             self.missing.append((self.seq_next, handed - 1))
@@ -320,7 +366,9 @@ class RecordingWriter:
         return (self.last_cycle - self.first_cycle + 1) * self.period
 
     def flush(self) -> None:
-        """Finish the chunk in progress and hand it to the OS (survives a killed process)."""
+        """Write the batch collected so far, finish the chunk in progress and hand it to the OS
+        (survives a killed process): batching adds nothing to what a SIGKILL loses."""
+        self.write_batch()
         if self.unflushed:
             t0 = time.perf_counter()
             self._w.flush()

@@ -54,13 +54,19 @@ class RecoverReport:
         )
 
 
-def recover(source: str | Path, output: str | Path) -> RecoverReport:
-    """Copy every intact record of ``source`` into a new, finished MCAP file ``output``."""
+def recover(source: str | Path, output: str | Path, *, force: bool = False) -> RecoverReport:
+    """Copy every intact record of ``source`` into a new, finished MCAP file ``output``. An
+    existing ``output`` is refused unless ``force``; the source itself (by path, symlink or hard
+    link) always. The file is written beside ``output`` and renamed over it when finished."""
     src, dst = Path(source), Path(output)
     if not src.is_file():
         raise RecordingError(src, "no such file")
-    if src.resolve() == dst.resolve():
-        raise RecordingError(src, "refusing to overwrite the file being recovered; give -o OTHER.mcap")
+    if src.resolve() == dst.resolve() or (dst.exists() and src.samefile(dst)):
+        raise RecordingError(
+            src, f"refusing to overwrite the file being recovered ({dst} is the same file); give -o OTHER.mcap"
+        )
+    if dst.exists() and not force:
+        raise RecordingError(dst, "exists: refusing to overwrite it; give another -o or add --force")
     with src.open("rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
             raise RecordingError(
@@ -77,7 +83,8 @@ def recover(source: str | Path, output: str | Path) -> RecoverReport:
     complete = False
     stopped = ""
     dst.parent.mkdir(parents=True, exist_ok=True)
-    with src.open("rb") as fin, dst.open("wb") as fout:
+    part = dst.with_name(dst.name + ".part")
+    with src.open("rb") as fin, part.open("wb") as fout:
         writer = Writer(fout, chunk_size=4 << 20, compression=CompressionType.ZSTD)
         writer.start(library="hman recover")
         reader = StreamReader(fin, validate_crcs=True)
@@ -149,10 +156,11 @@ def recover(source: str | Path, output: str | Path) -> RecoverReport:
         )
         writer.finish()
     if n_msg == 0 and not channel_ids:
-        dst.unlink(missing_ok=True)
+        part.unlink(missing_ok=True)
         raise RecordingError(
             src, f"nothing recoverable: no complete chunk before the cut ({stopped or 'empty'})"
         )
+    part.replace(dst)
     return RecoverReport(
         source=src,
         output=dst,

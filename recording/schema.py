@@ -1,8 +1,12 @@
-"""The recording format: topics, their JSON Schemas, and records ↔ JSON messages.
+"""The recording format (version 2): topics, their schemas, and records ↔ messages.
 
-Every message is JSON (``json`` message encoding) with a JSON Schema (``jsonschema`` schema
-encoding), following Foxglove's conventions: times are ``{"sec", "nsec"}`` objects, bytes are
-base64 strings, and a value that is not a finite number is ``null`` (JSON has no NaN).
+The per-cycle topics and the CAN frames are **batched**: one message holds up to
+``BATCH_CYCLES`` consecutive cycles, every field a sequence over them, encoded as ROS 2 CDR
+(``cdr`` message encoding) with a ``ros2msg`` schema (:mod:`.cdr`): Foxglove and any ROS 2
+decoder read them, and :func:`decode_batch` reads a field as one ``numpy`` view. The rare
+messages (events, context, restitution, status) are JSON (``json``) with a JSON Schema
+(``jsonschema``), following Foxglove's conventions: times are ``{"sec", "nsec"}`` objects, and a
+value that is not a finite number is ``null``.
 
 The per-cycle topics are defined field by field against the loop's record columns (the names of
 ``realtime/record.py: COLUMNS``; this package may not import ``realtime``, so the mapping is by
@@ -13,14 +17,30 @@ the schemas and docs/recording.md.
 from __future__ import annotations
 
 import base64
+import dataclasses
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-FORMAT_VERSION = "1"
-SCHEMA_ENCODING = "jsonschema"
+import numpy as np
+
+from estimation.restitution import RestitutionResult
+
+from .cdr import Encoder as CdrEncoder
+from .cdr import Member, decode, msg_definition
+
+FORMAT_VERSION = "2"
+#: the formats this package reads (version 1, per-cycle JSON, is refused with that said)
+READABLE_VERSIONS = ("2",)
+SCHEMA_ENCODING = "jsonschema"  # the JSON topics
 MESSAGE_ENCODING = "json"
+BATCH_SCHEMA_ENCODING = "ros2msg"  # the batched topics
+BATCH_MESSAGE_ENCODING = "cdr"
+#: the most cycles in one batched message; the recorder also ends a batch whenever it finishes
+#: a chunk (every FLUSH_INTERVAL_S) and at a gap in the cycle numbers, so a batch never holds
+#: data a SIGKILL would otherwise have kept, and its cycles are consecutive
+BATCH_CYCLES = 100
 
 #: Metadata record names: the trial description at the start, the closing status at the end,
 #: and the note ``hman recover`` adds to a rewritten file.
@@ -53,7 +73,21 @@ class Topic:
     doc: str
     fields: tuple[Field, ...] = ()
     per_cycle: bool = False
-    extra_schema: Mapping[str, Any] | None = None  # full schema for the non-cycle topics
+    extra_schema: Mapping[str, Any] | None = None  # full JSON Schema of a JSON topic
+    batch_members: tuple[Member, ...] = ()  # the CDR members of a batched topic that is not per cycle
+
+    @property
+    def batched(self) -> bool:
+        """CDR messages of many cycles (the per-cycle topics and the CAN frames), else JSON."""
+        return self.per_cycle or bool(self.batch_members)
+
+    @property
+    def schema_encoding(self) -> str:
+        return BATCH_SCHEMA_ENCODING if self.batched else SCHEMA_ENCODING
+
+    @property
+    def message_encoding(self) -> str:
+        return BATCH_MESSAGE_ENCODING if self.batched else MESSAGE_ENCODING
 
 
 def _f(name: str, column: str | None, unit: str, doc: str, kind: Kind = "number", derived: str = "") -> Field:
@@ -205,6 +239,7 @@ TIMING = Topic(
     "hman.CycleTiming",
     "Per-cycle timing of the loop.",
     (
+        _f("wall", "wall", "s", "wall-clock time of the cycle's wake-up, since the Unix epoch (the message's log time is its first)"),
         _f("lateness", "lateness", "s", "how late the cycle started after its deadline"),
         _f("compute", "compute", "s", "wake-up to the command sent and the estimates updated"),
         _f("complete", "fresh", "", "all of the cycle's frames (drives and force) arrived", "boolean"),
@@ -264,50 +299,26 @@ def _object(title: str, doc: str, props: Mapping[str, Any], required: Sequence[s
     }
 
 
-def _cycle_schema(t: Topic) -> dict[str, Any]:
-    props: dict[str, Any] = {
-        "timestamp": {**TIME_SCHEMA, "description": _TIMESTAMP_DOC},
-        "cycle": {"type": "integer", "description": "cycle number (timestamp / period)"},
-    }
-    for f in t.fields:
-        props[f.name] = {**_kind_schema(f.kind), "description": f"{f.doc}{f' [{f.unit}]' if f.unit else ''}"}
-    return _object(t.schema_name, t.doc, props, list(props))
-
-
 _QUANTILES = {
     "type": "object",
     "properties": {k: {"type": "number"} for k in ("median", "p99", "p999", "max")},
     "required": ["median", "p99", "p999", "max"],
 }
 
-_FRAME_ITEM: dict[str, Any] = {
-    "type": "object",
-    "properties": {
-        "time": {**TIME_SCHEMA, "description": "the frame's own wall-clock time (python-can timestamp)"},
-        "id": {"type": "integer", "minimum": 0, "description": "arbitration id (11-bit)"},
-        "direction": {"type": "string", "enum": ["rx", "tx"], "description": "rx: received by the master"},
-        "dlc": {"type": "integer", "minimum": 0, "maximum": 8},
-        "data": {"type": "string", "contentEncoding": "base64", "description": "payload bytes"},
-    },
-    "required": ["time", "id", "direction", "dlc", "data"],
-    "additionalProperties": False,
-}
-
 CAN_FRAME = Topic(
     "/hman/can",
     "hman.CanFrames",
-    "Every cyclic CAN frame both ways, as the master sent or received them: one message per cycle "
-    "with that cycle's frames in order (SYNC, force request, TPDOs and force data received, RPDOs); "
-    "the frames sent after the last cycle (zero torque) come in one more message.",
-    extra_schema=_object(
-        "hman.CanFrames",
-        "The classic CAN frames of one cycle",
-        {
-            "timestamp": {**TIME_SCHEMA, "description": "robot time of the cycle the frames belong to"},
-            "cycle": {"type": "integer"},
-            "frames": {"type": "array", "items": _FRAME_ITEM},
-        },
-        ["timestamp", "cycle", "frames"],
+    "Every cyclic CAN frame both ways, as the master sent or received them, in order (SYNC, force "
+    "request, TPDOs and force data received, RPDOs), batched like the per-cycle topics: frame i of a "
+    "message is cycle[i], time[i], id[i], rx[i], dlc[i] and data[8i : 8i + dlc[i]]. The frames sent "
+    "after the last cycle (zero torque) belong to the cycle after it.",
+    batch_members=(
+        Member("cycle", "uint32", True, "the cycle the frame belongs to"),
+        Member("time", "float64", True, "the frame's own wall-clock time (python-can timestamp) [s since the Unix epoch]"),
+        Member("id", "uint16", True, "arbitration id (11-bit)"),
+        Member("rx", "bool", True, "received by the master (else sent by it)"),
+        Member("dlc", "uint8", True, "data length"),
+        Member("data", "uint8", True, "payload, 8 bytes a frame, zero past its dlc"),
     ),
 )
 
@@ -334,33 +345,65 @@ EVENTS = Topic(
     ),
 )
 
-_REST_NUMBERS = (
-    "psi",
-    "impulse_ratio",
-    "contact_time",
-    "separation_time",
-    "t_minus",
-    "t0",
-    "t_plus",
-    "impact_velocity",
-    "velocity_at_t0",
-    "restoration_impulse",
-    "deformation_momentum",
-)
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """The docstrings under a dataclass's fields (PEP 257 attribute docstrings), by field name."""
+    import ast
+    import inspect
+    import itertools
+    import textwrap
+
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError, SyntaxError):  # no source (e.g. frozen): no docs, still the fields
+        return {}
+    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    docs: dict[str, str] = {}
+    for node, nxt in itertools.pairwise(body):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _annotation_schema(annotation: str) -> dict[str, Any]:
+    """JSON Schema of a RestitutionResult field from its annotation (a string: the module uses
+    postponed annotations). A new kind of annotation is an error here, not a silent gap."""
+    a = annotation.replace(" ", "")
+    if a in ("float", "float|None"):
+        return dict(NUMBER_OR_NULL)
+    if a == "str":
+        return {"type": "string"}
+    if a in ("tuple[float,float]", "tuple[float,float]|None"):
+        return {"type": ["array", "null"], "items": NUMBER_OR_NULL, "minItems": 2, "maxItems": 2}
+    raise TypeError(f"RestitutionResult field annotation {annotation!r}: add it to recording/schema.py")
+
+
+#: every field of estimation.restitution.RestitutionResult, in order (derived, not listed by hand)
+RESTITUTION_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(RestitutionResult))
+_REST_DOCS = _attribute_docs(RestitutionResult)
 RESTITUTION = Topic(
     "/hman/restitution",
     "hman.Restitution",
-    "The tap's restitution estimate (estimation.RestitutionResult), once per trial with a tap.",
+    "A tap's restitution estimate (every field of estimation.RestitutionResult, plus ok and the tap's "
+    "index), written as soon as the tap is evaluated: one message per tap.",
     extra_schema=_object(
         "hman.Restitution",
-        "Coefficient of restitution from the tap (paper eq. 3); times are robot time in s",
+        "Coefficient of restitution from one tap (paper eq. 3); times are robot time in s",
         {
             "timestamp": {**TIME_SCHEMA, "description": "robot time of first contact"},
-            **{k: dict(NUMBER_OR_NULL) for k in _REST_NUMBERS},
-            "ok": {"type": "boolean"},
-            "reason": {"type": "string", "description": "empty on success, else why no ψ"},
+            "tap": {"type": "integer", "description": "0 for the trial's first tap, 1 for the next …"},
+            **{
+                f.name: {**_annotation_schema(str(f.type)), "description": _REST_DOCS.get(f.name, "")}
+                for f in dataclasses.fields(RestitutionResult)
+            },
+            "ok": {"type": "boolean", "description": "ψ was computed"},
         },
-        ["timestamp", *_REST_NUMBERS, "ok", "reason"],
+        ["timestamp", "tap", *RESTITUTION_FIELDS, "ok"],
     ),
 )
 
@@ -421,18 +464,42 @@ TOPICS: tuple[Topic, ...] = (*CYCLE_TOPICS, CAN_FRAME, EVENTS, CONTEXT, RESTITUT
 TOPIC_BY_NAME: dict[str, Topic] = {t.topic: t for t in TOPICS}
 
 
+_ROS_TYPE: dict[str, str] = {"number": "float64", "integer": "int32", "boolean": "bool", "string": "string"}
+_FIRST_CYCLE = Member("first_cycle", "uint32", False, "cycle number of the first sample; the others follow one by one")
+_T = Member("t", "float64", True, "robot time of each cycle (cycle × period since the cyclic phase began) [s]")
+
+
+def members(t: Topic) -> tuple[Member, ...]:
+    """The CDR members of a batched topic, in order (per-cycle topics: from their field table)."""
+    if not t.per_cycle:
+        return t.batch_members
+    return (
+        _FIRST_CYCLE,
+        _T,
+        *(
+            Member(f.name, _ROS_TYPE[f.kind], True, f"{f.doc}{f' [{f.unit}]' if f.unit else ''}")
+            for f in t.fields
+        ),
+    )
+
+
 def json_schema(t: Topic) -> dict[str, Any]:
-    """The JSON Schema of topic ``t``."""
-    return dict(t.extra_schema) if t.extra_schema is not None else _cycle_schema(t)
+    """The JSON Schema of a JSON topic ``t``."""
+    if t.extra_schema is None:
+        raise ValueError(f"{t.topic} is a batched CDR topic: its schema is ros2msg text (schema_bytes)")
+    return dict(t.extra_schema)
 
 
 def schema_bytes(t: Topic) -> bytes:
+    """The MCAP schema record's data: ros2msg text for a batched topic, else the JSON Schema."""
+    if t.batched:
+        return msg_definition(members(t), f"{t.schema_name}: {t.doc}").encode()
     return json.dumps(json_schema(t), ensure_ascii=False, separators=(",", ":")).encode()
 
 
 def recorded_columns() -> set[str]:
-    """Loop-record columns the per-cycle topics carry (plus ``t`` → timestamp, ``wall`` → log time)."""
-    return {"t", "wall"} | {f.column for t in CYCLE_TOPICS for f in t.fields if f.column}
+    """Loop-record columns the per-cycle topics carry (``t`` in every one of them)."""
+    return {"t"} | {f.column for t in CYCLE_TOPICS for f in t.fields if f.column}
 
 
 # ---------------------------------------------------------------------------- values and times
@@ -477,20 +544,21 @@ def unb64(text: str) -> bytes:
     return base64.b64decode(text)
 
 
-# ---------------------------------------------------------------------------- per-cycle encode/decode
-def _conv(kind: Kind):  # type: ignore[no-untyped-def]
+# ---------------------------------------------------------------------------- batched encode/decode
+def _typed(kind: Kind, v: np.ndarray) -> np.ndarray:
+    """A column of the loop's doubles as the field's CDR element type. Numbers stay the loop's
+    doubles bit for bit (NaN too: CDR has no null); integers and flags are NaN → 0 / false."""
     if kind == "number":
-        return num
-    if kind == "boolean":
-        return lambda v: bool(v) and v == v  # NaN → False
+        return v
+    finite = np.isfinite(v)
     if kind == "integer":
-        return lambda v: int(v) if v - v == 0.0 else 0
-    return str
+        return np.where(finite, v, 0.0).astype(np.int32)
+    return (finite & (v != 0.0)).astype(np.uint8)
 
 
-class CycleEncoder:
-    """Loop record (a tuple in ``columns`` order) + the recorder's derived values → one JSON
-    message per per-cycle topic."""
+class CycleBatchEncoder:
+    """Loop records (an ``n × len(columns)`` array) + the recorder's derived fields → one CDR
+    message per per-cycle topic for those ``n`` consecutive cycles."""
 
     def __init__(self, columns: Sequence[str]) -> None:
         index = {c: i for i, c in enumerate(columns)}
@@ -498,72 +566,94 @@ class CycleEncoder:
         if missing:
             raise ValueError(f"loop record lacks columns the recording format needs: {', '.join(missing)}")
         self.i_t = index["t"]
-        self.i_wall = index["wall"]
-        self.plan: list[tuple[str, list[tuple[str, int, Any]], list[tuple[str, Any]]]] = []
-        for t in CYCLE_TOPICS:
-            cols = [(f.name, index[f.column], _conv(f.kind)) for f in t.fields if f.column]
-            derived = [(f.name, _conv(f.kind)) for f in t.fields if not f.column]
-            self.plan.append((t.topic, cols, derived))
+        self.plan = [
+            (t.topic, [(f, index[f.column] if f.column else None) for f in t.fields]) for t in CYCLE_TOPICS
+        ]
 
     def encode(
-        self, row: Sequence[float], cycle: int, extra: Mapping[str, Any]
-    ) -> list[tuple[str, dict[str, Any]]]:
-        """Messages (topic, dict) for one cycle; ``extra`` holds the derived fields by name."""
-        ts = to_time(row[self.i_t])
+        self, rows: np.ndarray, first_cycle: int, derived: Mapping[str, Any]
+    ) -> list[tuple[str, bytes]]:
+        """(topic, message) for the batch; ``derived`` holds the derived fields (arrays, or a
+        list of str for a string field) by name."""
+        t = np.ascontiguousarray(rows[:, self.i_t])
         out = []
-        for topic, cols, derived in self.plan:
-            msg: dict[str, Any] = {"timestamp": ts, "cycle": cycle}
-            for name, i, conv in cols:
-                msg[name] = conv(row[i])
-            for name, conv in derived:
-                msg[name] = conv(extra[name])
-            out.append((topic, msg))
+        for topic, fields in self.plan:
+            e = CdrEncoder()
+            e.scalar("uint32", first_cycle)
+            e.array("float64", t)
+            for f, i in fields:
+                v = rows[:, i] if i is not None else derived[f.name]
+                if f.kind == "string":
+                    e.strings(v)
+                else:
+                    e.array(_ROS_TYPE[f.kind], _typed(f.kind, np.asarray(v, dtype=float)))
+            out.append((topic, e.bytes()))
         return out
 
 
-def decode_cycle(topic: str, msg: Mapping[str, Any]) -> dict[str, float]:
-    """A per-cycle message → values by column name (derived fields by field name); null → NaN.
-    String fields are left out."""
+_MEMBERS: dict[str, tuple[Member, ...]] = {}
+
+
+def decode_batch(topic: str, data: bytes | memoryview) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A per-cycle topic's message → (cycle numbers, values by column name — derived fields by
+    field name — as float arrays). String fields are left out. Raises ValueError if damaged."""
     t = TOPIC_BY_NAME[topic]
-    out: dict[str, float] = {"t": from_time(msg["timestamp"]), "cycle": float(msg["cycle"])}
+    ms = _MEMBERS.get(topic)
+    if ms is None:
+        ms = _MEMBERS[topic] = members(t)
+    raw = decode(data, ms)
+    n = raw["t"].size
+    out: dict[str, np.ndarray] = {"t": raw["t"]}
     for f in t.fields:
         if f.kind == "string":
             continue
-        v = msg.get(f.name)
-        out[f.column or f.name] = float("nan") if v is None else float(v)
-    return out
+        v = raw[f.name]
+        if v.size != n:
+            raise ValueError(f"{topic}: field {f.name} has {v.size} values for {n} cycles")
+        out[f.column or f.name] = v.astype(float) if f.kind != "number" else v
+    return np.arange(raw["first_cycle"], raw["first_cycle"] + n, dtype=np.int64), out
 
 
-# ---------------------------------------------------------------------------- other messages
-def can_frames_message(
-    t: float, cycle: int, frames: Sequence[tuple[float, int, bool, bytes]]
-) -> dict[str, Any]:
-    """One cycle's frames, each (wall-clock time, CAN id, received?, data)."""
-    return {
-        "timestamp": to_time(t),
-        "cycle": cycle,
-        "frames": [
-            {
-                "time": to_time(ft),
-                "id": can_id,
-                "direction": "rx" if rx else "tx",
-                "dlc": len(data),
-                "data": b64(data),
-            }
-            for ft, can_id, rx, data in frames
-        ],
-    }
+def can_frames_message(frames: Sequence[tuple[int, float, int, bool, bytes]]) -> bytes:
+    """Frames, each (cycle, wall-clock time, CAN id, received?, data), as one CDR message."""
+    n = len(frames)
+    data = bytearray(8 * n)
+    for i, fr in enumerate(frames):
+        d = fr[4][:8]
+        data[8 * i : 8 * i + len(d)] = d
+    e = CdrEncoder()
+    e.array("uint32", np.fromiter((f[0] for f in frames), dtype=np.uint32, count=n))
+    e.array("float64", np.fromiter((f[1] for f in frames), dtype=float, count=n))
+    e.array("uint16", np.fromiter((f[2] for f in frames), dtype=np.uint16, count=n))
+    e.array("bool", np.fromiter((bool(f[3]) for f in frames), dtype=np.uint8, count=n))
+    e.array("uint8", np.fromiter((min(len(f[4]), 8) for f in frames), dtype=np.uint8, count=n))
+    e.array("uint8", np.frombuffer(bytes(data), dtype=np.uint8))
+    return e.bytes()
 
 
-def decode_can_frames(msg: Mapping[str, Any]) -> list[tuple[float, int, float, int, bool, bytes]]:
-    """→ [(robot time, cycle, frame time, id, rx, data), …]."""
-    t, cycle = from_time(msg["timestamp"]), int(msg["cycle"])
+def decode_can_frames(data: bytes | memoryview, period_s: float) -> list[tuple[float, int, float, int, bool, bytes]]:
+    """A /hman/can message → [(robot time, cycle, frame time, id, rx, data), …]."""
+    m = decode(data, CAN_FRAME.batch_members)
+    n = m["cycle"].size
+    if not all(m[k].size == n for k in ("time", "id", "rx", "dlc")) or m["data"].size != 8 * n:
+        raise ValueError("/hman/can: its sequences differ in length")
+    payload = m["data"].tobytes()
     return [
-        (t, cycle, from_time(f["time"]), int(f["id"]), f["direction"] == "rx", unb64(f["data"]))
-        for f in msg["frames"]
+        (c * period_s, c, ft, can_id, bool(rx), payload[8 * i : 8 * i + min(dlc, 8)])
+        for i, (c, ft, can_id, rx, dlc) in enumerate(
+            zip(
+                m["cycle"].tolist(),
+                m["time"].tolist(),
+                m["id"].tolist(),
+                m["rx"].tolist(),
+                m["dlc"].tolist(),
+                strict=True,
+            )
+        )
     ]
 
 
+# ---------------------------------------------------------------------------- other messages
 def event_message(t: float, cycle: int, source: str, action: str, what: str) -> dict[str, Any]:
     return {"timestamp": to_time(t), "cycle": cycle, "source": source, "action": action, "what": what}
 
@@ -579,20 +669,20 @@ def context_message(
     }
 
 
-def restitution_message(result: Mapping[str, Any]) -> dict[str, Any]:
-    """From ``dataclasses.asdict(RestitutionResult)`` (+ ``ok``)."""
+def restitution_message(result: Mapping[str, Any], tap: int = 0) -> dict[str, Any]:
+    """From ``dataclasses.asdict(RestitutionResult)``: every field, NaN → null, plus ``ok``."""
     t = result.get("contact_time")
-    msg: dict[str, Any] = {"timestamp": to_time(t if t is not None else 0.0)}
-    for k in _REST_NUMBERS:
-        msg[k] = num(result.get(k))
+    msg: dict[str, Any] = {"timestamp": to_time(t if t is not None else 0.0), "tap": int(tap)}
+    for k in RESTITUTION_FIELDS:
+        msg[k] = _clean(result.get(k))
+    msg["reason"] = str(result.get("reason") or "")
     msg["ok"] = bool(result.get("ok", result.get("psi") is not None))
-    msg["reason"] = str(result.get("reason", ""))
     return msg
 
 
 def _clean(v: Any) -> Any:
     """Plain JSON-able data with NaN/inf → null, recursively."""
-    if isinstance(v, float):
+    if isinstance(v, float | np.floating):
         return num(v)
     if isinstance(v, Mapping):
         return {str(k): _clean(x) for k, x in v.items()}
@@ -653,25 +743,37 @@ def _type_text(s: Mapping[str, Any]) -> str:
     return str(t)
 
 
+def _batched_table(t: Topic) -> list[str]:
+    by_name = {f.name: f for f in t.fields}
+    rows = []
+    for m in members(t):
+        f = by_name.get(m.name)
+        if f is not None:
+            src = f"column `{f.column}`" if f.column else f"derived: {f.derived}"
+        else:
+            src = "column `t`" if m.name == "t" else ""
+        cell = m.comment.replace("|", "\\|")
+        rows.append(f"| `{m.name}` | `{m.type}{'[]' if m.sequence else ''}` | {cell} | {src} |")
+    return rows
+
+
+def _json_table(t: Topic) -> list[str]:
+    rows = []
+    for name, p in json_schema(t)["properties"].items():
+        cell = p.get("description", "").replace("|", "\\|")
+        rows.append(f"| `{name}` | {_type_text(p)} | {cell} |  |")
+    return rows
+
+
 def markdown_tables() -> str:
     """The topic tables of docs/recording.md, generated from the schemas (a test keeps the doc
     in step; regenerate with
-    ``python -c "from recognition.recording.schema import markdown_tables as m; print(m())"``)."""
+    ``python -c "from recording.schema import markdown_tables as m; print(m())"``)."""
     out = []
     for t in TOPICS:
-        s = json_schema(t)
-        out.append(f"### `{t.topic}` — `{t.schema_name}`\n\n{t.doc}\n")
+        enc = f"{t.message_encoding} / {t.schema_encoding}"
+        out.append(f"### `{t.topic}` — `{t.schema_name}` ({enc})\n\n{t.doc}\n")
         out.append("| field | type | meaning | from |\n|---|---|---|---|")
-        by_name = {f.name: f for f in t.fields}
-        for name, p in s["properties"].items():
-            f = by_name.get(name)
-            if f is not None:
-                src = f"column `{f.column}`" if f.column else f"derived: {f.derived}"
-                doc = f.doc + (f" [{f.unit}]" if f.unit else "")
-            else:
-                src = "column `t`" if name == "timestamp" and t.per_cycle else ""
-                doc = p.get("description", "")
-            cell = doc.replace("|", "\\|")
-            out.append(f"| `{name}` | {_type_text(p)} | {cell} | {src} |")
+        out.extend(_batched_table(t) if t.batched else _json_table(t))
         out.append("")
     return "\n".join(out)

@@ -30,22 +30,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..record import COLUMNS
 from . import wire
 
 if TYPE_CHECKING:
     from hman_driver.config import HManConfig
     from hman_driver.robot import HMan
 
-    from ..trial import Trial, TrialResult
+# The loop's trial and its result are duck-typed here (this package may not import realtime):
+# a trial has ``names``, ``cfg.period_s`` and ``ctx`` (``events``, ``surface_x``, ``kappa_probe``);
+# a result has ``status``, ``reason``, ``timing.as_dict()``, ``estimates`` and ``restitution``.
+Trial = Any
+TrialResult = Any
 
 FLUSH_INTERVAL_S = 0.1  # recorder finishes a chunk at least this often: what a SIGKILL can lose
 PIPE_SIZE = 1 << 20  # ≈ 1.5 s of records at 1 kHz in the kernel before the backlog is used
 BACKLOG_CYCLES = 10_000  # loop-side backlog bound (≈ 10 s at 1 kHz, a few MB) before dropping
 BLOCK_TIMEOUT_S = 10.0  # closing records: a recorder that takes no data this long is given up
 STALL_MAX_S = 0.02  # blocking mode: the longest the loop waits for room in one hand-off
-BATCH_CYCLES = 10  # cycles per write: 100 system calls a second at 1 kHz, ≤ 10 ms more in flight
-PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the folder holding the realtime package
+HANDOFF_CYCLES = 10  # cycles per write: 100 system calls a second at 1 kHz, ≤ 10 ms more in flight
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # the folder holding the realtime package
 
 
 class RecorderError(RuntimeError):
@@ -158,14 +161,14 @@ class Recorder:
         *,
         metadata: Mapping[str, Any] | None = None,
         attachments: Sequence[tuple[str, str, bytes]] = (),
-        columns: Sequence[str] = COLUMNS,
+        columns: Sequence[str],
         blocking: bool = False,
         loop_cpu: int | None = None,
         flush_interval_s: float = FLUSH_INTERVAL_S,
         backlog_cycles: int = BACKLOG_CYCLES,
         chunk_size: int = 8 << 20,
         rt_priority: int = 0,
-        batch_cycles: int = BATCH_CYCLES,
+        batch_cycles: int = HANDOFF_CYCLES,
     ) -> None:
         self.path = Path(path)
         self.metadata = dict(metadata or {})
@@ -208,6 +211,10 @@ class Recorder:
         self._n_trial = self._n_driver = 0
         self._stats: Any = None
         self._ctx: Any = None  # realtime.actions.Context of the trial: surface_x, kappa_probe
+        # the trial's restitution estimator: each tap's result is handed over when it appears
+        self._rest: Any = None
+        self._rest_seen: Any = None
+        self.taps = 0
         self._sx: float | None = None
         self._kp: float | None = None
         self._md = self._mf = 0
@@ -232,7 +239,7 @@ class Recorder:
         cmd = [
             sys.executable,
             "-m",
-            "realtime.recorder.process",
+            "recording.process",
             "--data-fd",
             str(r),
             "--status-fd",
@@ -328,6 +335,7 @@ class Recorder:
         if trial is not None:
             self.watch_events(trial.ctx.events)
             self._ctx = trial.ctx
+            self._rest = getattr(trial, "restitution", None)
         if robot is not None:
             self.attach(robot)
 
@@ -380,6 +388,9 @@ class Recorder:
             self._pack_context(ctx)
         if len(self._trial_events) != self._n_trial or len(self._driver_events) != self._n_driver:
             self._pack_events()
+        rest = self._rest
+        if rest is not None and rest.result is not self._rest_seen:
+            self._pack_restitution(rest.result)
         if self._b_cycles >= self.batch_cycles:
             self._send()
 
@@ -393,6 +404,24 @@ class Recorder:
         kp = nan if self._kp is None else float(self._kp)
         wire.CONTEXT.pack_into(self._buf, self._off, wire.K_CONTEXT, sx, kp)
         self._off += wire.CONTEXT.size
+        self._b_events += 1
+
+    def _pack_restitution(self, result: Any) -> None:
+        """A tap's restitution estimate, the cycle it is measured (rare: JSON is fine here), so a
+        SIGKILL or a second Ctrl-C after the tap keeps it, and every tap of a trial is recorded."""
+        self._rest_seen = result
+        if result is None:  # reset for the next tap
+            return
+        msg = {"op": "restitution", "tap": self.taps, **dataclasses.asdict(result), "ok": result.ok}
+        self.taps += 1
+        data = json.dumps(msg).encode()
+        size = wire.CONTROL.size + len(data)
+        if self._off + size > self._limit:
+            self._send()
+        wire.CONTROL.pack_into(self._buf, self._off, wire.K_CONTROL, len(data))
+        self._off += wire.CONTROL.size
+        self._buf[self._off : self._off + len(data)] = data
+        self._off += len(data)
         self._b_events += 1
 
     def _pack_events(self) -> None:
@@ -544,6 +573,8 @@ class Recorder:
         if self._began and not self._dead:
             with contextlib.suppress(OSError, RecorderError):
                 self._pack_events()
+                if self._rest is not None and self._rest.result is not self._rest_seen:
+                    self._pack_restitution(self._rest.result)
                 while self._backlog and not self._dead:  # in order: the backlog first
                     data, nc, nf, ne = self._backlog.popleft()
                     self._backlog_cycles -= nc
@@ -564,7 +595,10 @@ class Recorder:
                         reason=result.reason if reason is None else reason,
                         timing=result.timing.as_dict(),
                         estimates=dict(result.estimates),
-                        restitution={**dataclasses.asdict(rest), "ok": rest.ok} if rest is not None else None,
+                        # (a watched trial's taps went over as they were measured)
+                        restitution={**dataclasses.asdict(rest), "ok": rest.ok}
+                        if rest is not None and self.taps == 0
+                        else None,
                     )
                 else:
                     end.update(status=status or "aborted", reason=reason or "", timing=None, estimates={})

@@ -23,14 +23,16 @@ from .schema import (
     CONTEXT,
     CYCLE_TOPICS,
     EVENTS,
+    FORMAT_VERSION,
     META_STATUS,
     META_TRIAL,
+    READABLE_VERSIONS,
     RESOLVED_CONFIG,
     RESTITUTION,
     STATUS,
     TOPIC_BY_NAME,
+    decode_batch,
     decode_can_frames,
-    decode_cycle,
 )
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -96,6 +98,22 @@ def check_file(path: str | Path) -> int:
     return size
 
 
+def check_version(path: str | Path, metadata: dict[str, dict[str, str]]) -> str:
+    """The recording's format version; RecordingError unless this package reads it."""
+    version = metadata.get(META_TRIAL, {}).get("format_version", "")
+    if version not in READABLE_VERSIONS:
+        what = f"format version {version}" if version else "no format version in its hman.trial metadata"
+        extra = (
+            " (per-cycle JSON messages, written before the batched format)" if version == "1" else ""
+        )
+        raise RecordingError(
+            path,
+            f"an HMan recording of {what}{extra}; this version reads format {FORMAT_VERSION} only",
+            "re-record the trial, or read it with a checkout from before the format change",
+        )
+    return version
+
+
 def open_indexed(path: str | Path, f: IO[bytes]) -> tuple[SeekingReader, Summary]:
     """The indexed reader and the summary of an open, checked file."""
     try:
@@ -127,7 +145,8 @@ class Recording:
     columns: dict[str, np.ndarray]
     events: list[dict[str, Any]] = field(default_factory=list)
     context: list[dict[str, Any]] = field(default_factory=list)  # /hman/context, in order
-    restitution: dict[str, Any] | None = None
+    restitution: dict[str, Any] | None = None  # the first tap's (the feature)
+    taps: list[dict[str, Any]] = field(default_factory=list)  # every tap's /hman/restitution
     status: dict[str, Any] | None = None
     frames: list[tuple[float, int, float, int, bool, bytes]] | None = None
 
@@ -165,29 +184,35 @@ class Recording:
         return None if data is None else json.loads(data)
 
 
-def _assemble(
-    path: Path, per_topic: dict[str, list[tuple[int, dict[str, float], int]]]
-) -> dict[str, np.ndarray]:
-    """Per-topic (cycle, values, log time) lists → arrays aligned on the union of cycles (NaN
+def _assemble(per_topic: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]]]) -> dict[str, np.ndarray]:
+    """Per-topic batches (cycle numbers, values) → arrays aligned on the union of cycles (NaN
     where a topic lacks a cycle, e.g. at the end of a recovered file)."""
-    cycles = sorted({c for rows in per_topic.values() for c, _, _ in rows})
-    pos = {c: i for i, c in enumerate(cycles)}
-    n = len(cycles)
-    cols: dict[str, np.ndarray] = {"cycle": np.asarray(cycles, dtype=float)}
-    wall = np.full(n, np.nan)
-    for rows in per_topic.values():
-        if not rows:
+    joined: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
+    for topic, batches in per_topic.items():
+        if not batches:
             continue
-        idx = np.fromiter((pos[c] for c, _, _ in rows), dtype=np.int64, count=len(rows))
-        wall[idx] = np.fromiter((lt for _, _, lt in rows), dtype=float, count=len(rows)) * 1e-9
-        for key in rows[0][1]:
-            if key == "cycle":
+        cyc = np.concatenate([c for c, _ in batches])
+        order = np.argsort(cyc, kind="stable")  # chunks may come out of log-time order
+        vals = {k: np.concatenate([v[k] for _, v in batches])[order] for k in batches[0][1]}
+        joined[topic] = (cyc[order], vals)
+    if not joined:
+        return {"cycle": np.zeros(0)}
+    cycles = np.unique(np.concatenate([c for c, _ in joined.values()]))
+    n = cycles.size
+    cols: dict[str, np.ndarray] = {"cycle": cycles.astype(float)}
+    for cyc, vals in joined.values():
+        same = cyc.size == n and bool(np.array_equal(cyc, cycles))
+        idx = None if same else np.searchsorted(cycles, cyc)
+        for key, v in vals.items():
+            if same:
+                cols.setdefault(key, v)
                 continue
             arr = cols.get(key)
             if arr is None:
                 arr = cols[key] = np.full(n, np.nan)
-            arr[idx] = np.fromiter((v.get(key, np.nan) for _, v, _ in rows), dtype=float, count=len(rows))
-    cols["wall"] = wall
+            elif arr.size != n or not arr.flags.writeable:
+                arr = cols[key] = np.array(arr, dtype=float)
+            arr[idx] = v
     return cols
 
 
@@ -197,7 +222,10 @@ def _messages(
     try:
         for _schema, channel, message in reader.iter_messages(topics=list(topics), log_time_order=False):
             try:
-                yield channel.topic, json.loads(message.data), message.log_time
+                if channel.message_encoding == "json":
+                    yield channel.topic, json.loads(message.data), message.log_time
+                else:
+                    yield channel.topic, message.data, message.log_time
             except ValueError as exc:
                 raise RecordingError(
                     path, f"a message on {channel.topic} is not valid JSON ({exc})", "the file is damaged"
@@ -229,27 +257,30 @@ def load(path: str | Path, *, frames: bool = False) -> Recording:
             atts = list(reader.iter_attachments())
         except DATA_ERRORS as exc:
             raise RecordingError(p, f"damaged metadata or attachments ({exc})", recover_hint(p)) from None
-        per_topic: dict[str, list[tuple[int, dict[str, float], int]]] = {t.topic: [] for t in CYCLE_TOPICS}
+        check_version(p, metadata)
+        period = float(metadata.get(META_TRIAL, {}).get("period_s", "0.001"))
+        per_topic: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = {t.topic: [] for t in CYCLE_TOPICS}
         events: list[dict[str, Any]] = []
         context: list[dict[str, Any]] = []
-        restitution = status = None
+        taps: list[dict[str, Any]] = []
+        status = None
         frame_list: list[tuple[float, int, float, int, bool, bytes]] | None = [] if frames else None
         wanted = [*per_topic, EVENTS.topic, CONTEXT.topic, RESTITUTION.topic, STATUS.topic]
         if frames:
             wanted.append(CAN_FRAME.topic)
-        for topic, msg, log_time in _messages(p, reader, wanted):
+        for topic, msg, _log_time in _messages(p, reader, wanted):
             try:
                 if topic in per_topic:
-                    per_topic[topic].append((int(msg["cycle"]), decode_cycle(topic, msg), log_time))
+                    per_topic[topic].append(decode_batch(topic, msg))
                 elif topic == CAN_FRAME.topic:
                     assert frame_list is not None
-                    frame_list.extend(decode_can_frames(msg))
+                    frame_list.extend(decode_can_frames(msg, period))
                 elif topic == EVENTS.topic:
                     events.append(msg)
                 elif topic == CONTEXT.topic:
                     context.append(msg)
                 elif topic == RESTITUTION.topic:
-                    restitution = msg
+                    taps.append(msg)
                 elif topic == STATUS.topic:
                     status = msg
             except (KeyError, TypeError, ValueError) as exc:
@@ -259,6 +290,9 @@ def load(path: str | Path, *, frames: bool = False) -> Recording:
     if status is None and META_STATUS in metadata:
         status = dict(metadata[META_STATUS])
     events.sort(key=lambda e: (e["timestamp"]["sec"], e["timestamp"]["nsec"]))
+    taps.sort(key=lambda m: m.get("tap", 0))
+    if frame_list is not None:
+        frame_list.sort(key=lambda f: f[1])  # by cycle (stable: each cycle's frames stay in order)
     return Recording(
         path=p,
         metadata=metadata,
@@ -267,10 +301,11 @@ def load(path: str | Path, *, frames: bool = False) -> Recording:
         counts=counts,
         start_ns=stats.message_start_time,
         end_ns=stats.message_end_time,
-        columns=_assemble(p, per_topic),
+        columns=_assemble(per_topic),
         events=events,
         context=sorted(context, key=lambda m: m["cycle"]),
-        restitution=restitution,
+        restitution=taps[0] if taps else None,
+        taps=taps,
         status=status,
         frames=frame_list,
     )

@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from hman_driver.config import HManConfig, config_dir, default_config_path, resolve, to_plain
-from recognition.recording import FORMAT_VERSION, RESOLVED_CONFIG
+from recording import FORMAT_VERSION, RESOLVED_CONFIG
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 
 
 def software_version() -> str:

@@ -1,0 +1,139 @@
+"""CDR, the ``cdr`` message encoding of ROS 2 (OMG CDR, XCDR1, little endian), for flat structs.
+
+The batched per-cycle messages are ``ros2msg`` structs of scalars and sequences of primitives, so
+that Foxglove (and ``@foxglove/rosmsg2-serialization``, which tests/mcap_ts uses) decodes them as
+it decodes any ROS 2 bag, while this package reads a sequence as one ``numpy.frombuffer`` view.
+Written by hand for this one shape (no nested types) because the Python packages that serialise
+ROS 2 messages need a ROS installation or generated classes; the rules applied, from the CDR
+section of the OMG DDS-XTypes spec as ROS 2 uses it:
+
+* a 4-byte encapsulation header ``00 01 00 00`` (CDR, little endian), then the payload;
+* every primitive is aligned to its own size (8 for float64), counted from the payload's start;
+* a sequence is a uint32 element count (aligned to 4), then its elements;
+* a string is a uint32 length that counts a terminating NUL, the UTF-8 bytes and the NUL.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+HEADER = b"\x00\x01\x00\x00"  # encapsulation kind CDR_LE, options 0
+
+#: ros2msg primitive → numpy dtype (little endian); its size is its alignment
+DTYPES: dict[str, np.dtype] = {
+    "float64": np.dtype("<f8"),
+    "int64": np.dtype("<i8"),
+    "uint32": np.dtype("<u4"),
+    "int32": np.dtype("<i4"),
+    "uint16": np.dtype("<u2"),
+    "uint8": np.dtype("u1"),
+    "bool": np.dtype("u1"),
+}
+_U32 = struct.Struct("<I")
+
+
+@dataclass(frozen=True)
+class Member:
+    """One member of a flat struct: ``type`` a primitive or ``string``, ``sequence`` for ``T[]``."""
+
+    name: str
+    type: str
+    sequence: bool = False
+    comment: str = ""
+
+    def msg_line(self) -> str:
+        line = f"{self.type}{'[]' if self.sequence else ''} {self.name}"
+        return f"{line}  # {self.comment}" if self.comment else line
+
+
+def msg_definition(members: Sequence[Member], comment: str = "") -> str:
+    """The ``ros2msg`` text of a flat struct (what the MCAP schema record holds)."""
+    head = [f"# {line}" for line in comment.splitlines()] if comment else []
+    return "\n".join([*head, *(m.msg_line() for m in members)]) + "\n"
+
+
+class Encoder:
+    """Appends members in order into one buffer; :meth:`bytes` is the finished message."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray(HEADER)
+
+    def _align(self, n: int) -> None:
+        pad = -(len(self.buf) - len(HEADER)) % n
+        if pad:
+            self.buf += b"\0" * pad
+
+    def scalar(self, type_: str, value: Any) -> None:
+        dt = DTYPES[type_]
+        self._align(dt.itemsize)
+        self.buf += np.asarray(value, dtype=dt).tobytes()
+
+    def array(self, type_: str, values: np.ndarray) -> None:
+        dt = DTYPES[type_]
+        a = np.ascontiguousarray(values, dtype=dt)
+        self._align(4)
+        self.buf += _U32.pack(a.size)
+        if a.size:
+            self._align(dt.itemsize)
+            self.buf += a.tobytes()
+
+    def strings(self, values: Sequence[str]) -> None:
+        self._align(4)
+        self.buf += _U32.pack(len(values))
+        for s in values:
+            self._align(4)
+            data = s.encode("utf-8") + b"\0"
+            self.buf += _U32.pack(len(data)) + data
+
+    def bytes(self) -> bytes:
+        return bytes(self.buf)
+
+
+def decode(data: bytes | memoryview, members: Sequence[Member]) -> dict[str, Any]:
+    """A message of the flat struct ``members`` → name → scalar, numpy array (a view into
+    ``data``) or list of str. Raises ValueError on a message that does not fit the layout."""
+    if len(data) < len(HEADER) or bytes(data[:2]) != HEADER[:2]:
+        raise ValueError("not a little-endian CDR message (encapsulation header)")
+    pos, end = len(HEADER), len(data)
+    out: dict[str, Any] = {}
+
+    def align(n: int) -> None:
+        nonlocal pos
+        pos += -(pos - len(HEADER)) % n
+
+    def u32() -> int:
+        nonlocal pos
+        align(4)
+        if pos + 4 > end:
+            raise ValueError("CDR message ends inside a length")
+        (v,) = _U32.unpack_from(data, pos)
+        pos += 4
+        return int(v)
+
+    for m in members:
+        if m.type == "string":
+            n = u32() if m.sequence else 1
+            texts = []
+            for _ in range(n):
+                length = u32()
+                if length < 1 or pos + length > end:
+                    raise ValueError(f"CDR string of {m.name} out of bounds")
+                texts.append(bytes(data[pos : pos + length - 1]).decode("utf-8", "replace"))
+                pos += length
+            out[m.name] = texts if m.sequence else texts[0]
+            continue
+        dt = DTYPES[m.type]
+        n = u32() if m.sequence else 1
+        if n:
+            align(dt.itemsize)
+        if pos + n * dt.itemsize > end:
+            raise ValueError(f"CDR member {m.name} ({n} × {m.type}) runs past the message's end")
+        arr = np.frombuffer(data, dtype=dt, count=n, offset=pos)
+        pos += n * dt.itemsize
+        out[m.name] = arr if m.sequence else arr[0].item()
+    return out
