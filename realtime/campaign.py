@@ -13,19 +13,20 @@ function ``runner(spec) -> TrialOutcome`` so worker processes can call it.
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing as mp
 import os
 import queue
 import signal
 import time
 import zlib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from recording import META_STATUS, RecordingError, check_file, open_indexed
+from recording import META_STATUS, META_TRIAL, RESOLVED_CONFIG, RecordingError, check_file, open_indexed
 
 DEFAULT_ACTIONS = ("tap", "indentation", "sliding")
 STOP_GRACE_S = 120.0  # how long a stopped campaign waits for running trials to close their files
@@ -180,6 +181,36 @@ def recorded_status(path: str | Path) -> str | None:
     return None
 
 
+class CampaignMismatch(ValueError):
+    """Recorded trials of the output folder were made with other settings; ``str()`` is one line."""
+
+
+def recorded_settings(path: str | Path) -> dict[str, str]:
+    """What a finished recording ran with: seed and actions (``hman.trial``), indentation and
+    sliding durations (its effective config), as strings; {} where it does not say."""
+    with Path(path).open("rb") as f:
+        reader, _ = open_indexed(path, f)
+        trial = next((dict(m.metadata) for m in reader.iter_metadata() if m.name == META_TRIAL), {})
+        plain = next((json.loads(a.data) for a in reader.iter_attachments() if a.name == RESOLVED_CONFIG), {})
+    out = {k: trial[k] for k in ("seed", "actions") if k in trial}
+    actions = plain.get("actions", {})
+    for key, name in (("indentation_s", "indentation"), ("sliding_s", "sliding")):
+        d = actions.get(name, {}).get("duration_s")
+        if d is not None:
+            out[key] = repr(float(d))
+    return out
+
+
+def settings_mismatch(spec: TrialSpec, path: Path, durations: Mapping[str, float]) -> str:
+    """"" if the recording at ``path`` was made as ``spec`` asks (``durations``: the effective
+    indentation_s and sliding_s), else what differs."""
+    want = {"seed": str(spec.seed), "actions": ",".join(spec.actions)}
+    want |= {k: repr(float(v)) for k, v in durations.items()}
+    got = recorded_settings(path)
+    diff = [f"{k} {got[k]} (this campaign: {v})" for k, v in want.items() if k in got and got[k] != v]
+    return ", ".join(diff)
+
+
 def _ignore_sigint() -> None:
     # Ctrl-C reaches the whole process group: the parent decides and stops workers with SIGTERM,
     # which `hman run`'s code path turns into a clean abort that closes the recording.
@@ -209,10 +240,14 @@ def run_campaign(
     jobs: int = 1,
     resume: bool = True,
     on_outcome: Callable[[TrialOutcome, int, int], None] | None = None,
+    durations: Mapping[str, float] | None = None,
 ) -> CampaignSummary:
     """Run ``specs`` with ``runner`` in ``jobs`` worker processes (1: in this process).
 
-    Resumable: a trial whose file exists and closed as completed is skipped. ``on_outcome(o,
+    Resumable: a trial whose file exists and closed as completed is skipped; if it was recorded
+    with another seed, actions or (``durations``: the effective ``indentation_s``/``sliding_s``)
+    durations, :class:`CampaignMismatch` is raised before anything runs (``resume=False``
+    re-records every trial). ``on_outcome(o,
     done, total)`` is called as each trial finishes (in completion order). Ctrl-C stops the
     campaign: running trials abort and close their files (resume re-runs them)."""
     t0 = time.perf_counter()
@@ -225,11 +260,20 @@ def run_campaign(
             on_outcome(o, len(outcomes), total)
 
     todo: list[TrialSpec] = []
+    done: list[TrialSpec] = []
     for spec in specs:
         if resume and recorded_status(spec.path) == "completed":
-            report(TrialOutcome(spec, "skipped", "already recorded"))
+            why = settings_mismatch(spec, spec.path, durations or {})
+            if why:
+                raise CampaignMismatch(
+                    f"{spec.path} was recorded with {why}; resume with the same options, give another "
+                    "--out, or --no-resume to re-record every trial"
+                )
+            done.append(spec)
         else:
             todo.append(spec)
+    for spec in done:
+        report(TrialOutcome(spec, "skipped", "already recorded"))
     interrupted = False
     if jobs <= 1 or len(todo) <= 1:
         for spec in todo:

@@ -23,7 +23,7 @@ from . import rtsetup
 from .actions import Action, ActionError, Context, Sliding, SurfaceSearch, build
 from .clock import Pace, Pacer
 from .controller import InteractionController, saturate
-from .record import Series
+from .record import Series, make_row
 from .stats import CycleTimer, TimingSummary
 from .supervisor import SafetyStop, Supervisor
 
@@ -231,49 +231,10 @@ class Trial:
                 # The cycle's work ends here; what follows is the record's bookkeeping.
                 compute = perf() - t_wake
                 timer.record(lateness, compute)
-                row = (
-                    t,
-                    wall0 + t_wake,
-                    lateness,
-                    compute,
-                    st.x_normal,
-                    st.x_tangential,
-                    st.v_normal,
-                    st.v_tangential,
-                    st.force_normal,
-                    st.force_tangential,
-                    *((w.fx, w.fy, w.fz, w.tx, w.ty, w.tz) if w is not None else (math.nan,) * 6),
-                    st.q[0],
-                    st.q[1],
-                    st.torque[0],
-                    st.torque[1],
-                    float(st.statusword[0]),
-                    float(st.statusword[1]),
-                    xi[0] + origin,
-                    *xi[1:],
-                    *theta,
-                    *pxi,
-                    *pth,
-                    fh[0],
-                    fh[1],
-                    sp.r_normal,
-                    sp.rd_normal,
-                    sp.r_tangential,
-                    sp.rd_tangential,
-                    u_sent.u_normal,
-                    u_sent.u_tangential,
-                    out.iota_normal,
-                    out.iota_tangential,
-                    out.phi_normal,
-                    out.phi_tangential,
-                    float(out.saturated_normal),
-                    float(out.saturated_tangential),
-                    float(ai),
-                    float(in_contact),
-                    float(healthy),
-                    float(st.drives_fresh and st.force_fresh),
-                    origin,
-                )
+                row = make_row(
+                    t, wall0 + t_wake, lateness, compute, st, w, xi, origin, theta, pxi, pth, fh, sp,
+                    u_sent, out, ai, in_contact, healthy,
+                )  # fmt: skip
                 append(row)
                 if on_cycle is not None:
                     on_cycle(row)

@@ -21,7 +21,7 @@ from .handoff import (
     recorder_priority,
 )
 from .reader import MAGIC, Recording, RecordingError, check_file, load, open_indexed, recover_hint
-from .recover import RecoverReport, recover
+from .recover import RecoverReport, compact, damaged_chunks, recover
 from .schema import (
     BATCH_CYCLES,
     CAN_FRAME,
@@ -105,7 +105,9 @@ __all__ = [
     "can_frames_message",
     "check_file",
     "clean",
+    "compact",
     "context_message",
+    "damaged_chunks",
     "decode_batch",
     "decode_can_frames",
     "event_message",

@@ -22,6 +22,7 @@ import traceback
 from typing import Any
 
 from . import wire
+from .recover import compact
 from .writer import RecordingWriter
 
 POLL_S = 0.005  # idle wait between pipe reads: batches reads, keeps wake-ups off the loop's path
@@ -204,6 +205,11 @@ def recorder_main(data_fd: int, status_fd: int, path: str, options: dict[str, An
             report["status"] = msg
             report["counts"] = msg["recorder"]
         writer.close()
+        if dec.began and options.get("compact", True):
+            try:  # the finished file with large chunks (~10 % smaller); the original on failure
+                compact(path)
+            except Exception as exc:  # the small-chunk file is finished and valid: keep it
+                report["note"] = f"not compacted ({type(exc).__name__}: {exc})"
         report["bytes"] = os.path.getsize(path)
     except Exception as exc:  # pragma: no cover - disk full and the like
         report["error"] = (error + "; " if error else "") + f"closing {path}: {type(exc).__name__}: {exc}"

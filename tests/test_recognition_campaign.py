@@ -71,6 +71,26 @@ def test_campaign_resumes_by_skipping_completed_trials(
     assert f"0 recorded, {len(OBJECTS) * TRIALS} already there" in text
 
 
+@pytest.mark.parametrize(
+    ("change", "named"),
+    [(["--indentation-s", "3.5"], "indentation_s 2.5"), (["--seed", "12"], "seed "), (["--sliding-s", "2"], "sliding_s 1.0")],
+)
+def test_a_campaign_resumed_with_other_settings_is_refused(
+    tiny: tuple[Path, campaign.CampaignSummary], capsys: pytest.CaptureFixture[str], change: list[str], named: str
+) -> None:
+    """Resuming with other durations or seed kept the old trials silently: now refused, nothing run."""
+    out, _ = tiny
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*.mcap")}
+    opts = {"--indentation-s": "2.5", "--sliding-s": "1", "--seed": "11"}
+    opts[change[0]] = change[1]
+    argv = ["campaign", "--out", str(out), "--objects", ",".join(OBJECTS), "--trials", str(TRIALS)]
+    argv += [x for kv in opts.items() for x in kv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "was recorded with" in err and named in err and "--no-resume" in err and "Traceback" not in err
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.mcap")} == before
+
+
 def test_a_campaign_trial_is_what_hman_run_records(
     tiny: tuple[Path, campaign.CampaignSummary], tmp_path: Path
 ) -> None:

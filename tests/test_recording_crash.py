@@ -183,3 +183,57 @@ def test_a_killed_loop_leaves_a_finished_file(tmp_path: Path) -> None:
     # all the loop handed over is in: only the batch still in its buffer (≤ 10 cycles) is lost
     assert run.last is not None and rec["t"][-1] >= run.last[0] - BATCH_CYCLES * rec.period_s - 1e-9
     assert replay(rec).exact
+
+
+def test_sigkill_after_the_tap_keeps_its_restitution(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """ψ is written the cycle it is measured (format 1 wrote it at the end: a SIGKILL lost it)."""
+    run = Run(tmp_path, "flat-out")
+    run.wait_for(t_min=7.0, grown_by=100_000)  # the tap's ψ is in at ≈ 4.7 s on the sponge
+    os.killpg(run.p.pid, signal.SIGKILL)
+    run.p.wait(30)
+    _recover(run.path, tmp_path / "recovered.mcap", capsys)
+    rec = load(tmp_path / "recovered.mcap")
+    assert rec.status is not None and rec.status["status"] == "truncated"
+    assert len(rec.taps) == 1 and rec.taps[0]["ok"] and rec.taps[0]["psi"] > 0
+    assert rec.taps[0]["contact_time"] < rec["t"][-1]
+
+
+def test_a_second_quick_ctrl_c_keeps_the_report_and_the_closing_status(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Ctrl-C, then another while the robot is shut down: the trial's report and a closing status
+    with its timing and estimates (format 1 lost both). In-process, signals to this process."""
+    import realtime.cli.run_cmd as run_cmd
+    from recording import Recorder
+
+    def first_ctrl_c(on_cycle, every_s):  # type: ignore[no-untyped-def]
+        n = [0]
+
+        def cycle(row):  # type: ignore[no-untyped-def]
+            on_cycle(row)
+            n[0] += 1
+            if n[0] == 4750:  # after the tap's ψ (≈ 4.7 s), before the trial ends (≈ 4.85 s)
+                os.kill(os.getpid(), signal.SIGINT)
+
+        return cycle
+
+    detach = Recorder.detach
+
+    def second_ctrl_c(self):  # type: ignore[no-untyped-def]
+        os.kill(os.getpid(), signal.SIGINT)  # during the shut-down and closing
+        detach(self)
+
+    monkeypatch.setattr(run_cmd, "with_progress", first_ctrl_c)
+    monkeypatch.setattr(Recorder, "detach", second_ctrl_c)
+    path = tmp_path / "run.mcap"
+    argv = ["run", "--object", "sponge", "--actions", "tap", "--pace", "flat-out", "--progress", "1"]
+    argv += ["--config", str(relaxed_config(tmp_path / "cfg")), "--record", str(path)]
+    assert main(argv) == 1
+    out, err = capsys.readouterr()
+    assert "trial aborted: interrupted (Ctrl-C)" in out and "estimates" in out
+    assert "already stopping" in err and "Traceback" not in err
+    rec = load(path)
+    assert rec.status is not None and rec.status["status"] == "aborted"
+    assert rec.status["reason"] == "interrupted (Ctrl-C)"
+    assert rec.status["timing"] is not None and rec.status["timing"]["cycles"] == len(rec) >= 4750
+    assert rec.status["estimates"]["restitution"] == pytest.approx(rec.taps[0]["psi"])

@@ -22,8 +22,37 @@ HINT = "hman recover"
 
 @pytest.fixture(scope="module")
 def good(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A real recording (flat-out tap on the built-in emulator, through `hman run`)."""
-    return record_tap(tmp_path_factory.mktemp("good"), "steel")
+    """A real recording (flat-out tap on the built-in emulator, through `hman run`), with the
+    small chunks the recorder writes while a trial runs (a closed file is compacted into one or
+    two large ones; the files a crash leaves have these): rechunked with the mcap package."""
+    folder = tmp_path_factory.mktemp("good")
+    return _small_chunks(record_tap(folder, "steel"), folder / "steel-small-chunks.mcap")
+
+
+def _small_chunks(src: Path, out: Path, chunk_size: int = 32 << 10) -> Path:
+    with src.open("rb") as fin, out.open("wb") as fout:
+        reader = make_reader(fin)
+        summary = reader.get_summary()
+        assert summary is not None
+        w = Writer(fout, chunk_size=chunk_size)
+        w.start()
+        sid = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()}
+        cid = {
+            c.id: w.register_channel(c.topic, c.message_encoding, sid[c.schema_id], dict(c.metadata))
+            for c in summary.channels.values()
+        }
+        for m in reader.iter_metadata():
+            if m.name == "hman.trial":
+                w.add_metadata(m.name, dict(m.metadata))
+        for a in reader.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for _, ch, msg in reader.iter_messages():
+            w.add_message(cid[ch.id], msg.log_time, msg.data, msg.publish_time)
+        for m in reader.iter_metadata():
+            if m.name != "hman.trial":
+                w.add_metadata(m.name, dict(m.metadata))
+        w.finish()
+    return out
 
 
 def _truncated(good: Path, tmp: Path) -> Path:
@@ -62,9 +91,10 @@ def _corrupt_chunk(good: Path, tmp: Path) -> Path:
     with good.open("rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
+    assert len(summary.chunk_indexes) >= 5
     chunk = summary.chunk_indexes[len(summary.chunk_indexes) // 2]
     mid = chunk.chunk_start_offset + chunk.chunk_length // 2
-    data[mid : mid + 64] = bytes(b ^ 0xFF for b in data[mid : mid + 64])
+    data[mid : mid + 100] = b"\0" * 100  # 100 bytes overwritten in the middle
     out.write_bytes(bytes(data))
     return out
 
@@ -210,3 +240,30 @@ def test_every_tap_is_recorded_as_it_is_measured(tmp_path: Path) -> None:
     assert rec.taps[0]["contact_time"] < rec.taps[1]["contact_time"]
     assert all(m["ok"] and m["psi"] is not None for m in rec.taps)
     assert rec.restitution == rec.taps[0]
+
+
+def test_inspect_checks_chunk_crcs(good: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A file whose summary is intact around a damaged chunk is not "completed"."""
+    assert main(["inspect", str(good)]) == 0
+    assert "status: completed" in capsys.readouterr().out
+    path = _corrupt_chunk(good, tmp_path)
+    assert main(["inspect", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert "status: completed" not in out and "status: damaged" in out
+    _one_clean_line(err, path, "fail their CRC")
+    assert "hman recover" in err
+
+
+def test_recover_keeps_the_intact_chunks_after_a_damaged_one(good: Path, tmp_path: Path) -> None:
+    whole = load(good)
+    path = _corrupt_chunk(good, tmp_path)
+    rep = recover(path, tmp_path / "out.mcap")
+    assert len(rep.damaged_chunks) == 1 and not rep.complete and not rep.stopped
+    rec = load(tmp_path / "out.mcap")
+    # the cycles after the damaged chunk are there, up to the last one; only that chunk's
+    # messages are not (a chunk of 32 kB holds a few batches of some topics)
+    assert rec["cycle"][-1] == whole["cycle"][-1]
+    total, kept = sum(whole.counts.values()), sum(rec.counts.values())
+    assert 0 < total - kept < total // 4
+    assert rec.status is not None and rec.status["status"] == "completed"  # its own closing status
+    assert rec.metadata["hman.recovered"]["damaged_chunks"].startswith("chunk ")

@@ -324,3 +324,13 @@ def test_replay_follows_the_friction_reopen_of_a_sliding(tmp_path: Path) -> None
     assert res.max_abs_diff["mu"] == 0.0
     off = load_config(overrides={**HEARTBEAT, "estimator": {"reopen_friction_on_sliding": False}})
     assert replay(rec, off, "off").max_abs_diff["mu"] > 1e-6
+
+
+def test_a_closed_recording_is_compacted_into_large_chunks(run: Run) -> None:
+    """The recorder finishes a chunk every 100 ms while the trial runs (what a SIGKILL can
+    lose), then rewrites the closed file with large chunks (they compress better)."""
+    with run.path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.chunk_count <= run.path.stat().st_size // (1 << 20) + 1
+    assert not run.path.with_name(run.path.name + ".compact").exists()

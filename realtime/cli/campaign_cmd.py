@@ -115,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         sliding_s=args.sliding_s,
         config=args.config,
     )
-    load(args, run_cmd.overrides_from(args))  # a bad config or override fails here, not in every worker
+    cfg = load(args, run_cmd.overrides_from(args))  # a bad config or override fails here, not in every worker
     print(
         f"hman campaign: {len(objects)} objects × {args.trials} trials → {out}/ with {args.jobs} worker(s)"
         + (f", indentation {args.indentation_s:g} s" if args.indentation_s is not None else "")
@@ -127,9 +127,17 @@ def run(args: argparse.Namespace) -> int:
         if o.status != "skipped":
             print(o.line(done, total), flush=True)
 
-    summary = campaign.run_campaign(
-        specs, run_one, jobs=args.jobs, resume=not args.no_resume, on_outcome=progress
-    )
+    durations = {
+        "indentation_s": cfg.actions.indentation.duration_s,
+        "sliding_s": cfg.actions.sliding.duration_s,
+    }
+    try:
+        summary = campaign.run_campaign(
+            specs, run_one, jobs=args.jobs, resume=not args.no_resume, on_outcome=progress, durations=durations
+        )
+    except campaign.CampaignMismatch as exc:
+        print(f"hman campaign: {exc}", file=sys.stderr)
+        return 2
     for line in summary.lines():
         print(line)
     if summary.interrupted:

@@ -16,6 +16,7 @@ from recording import (
     Recording,
     RecordingError,
     check_file,
+    damaged_chunks,
     load,
     open_indexed,
     recover,
@@ -88,6 +89,14 @@ def summary(path: str | Path) -> dict[str, Any]:
     if status is None and META_STATUS in metadata:
         m = metadata[META_STATUS]
         status = {"status": m.get("status", ""), "reason": m.get("reason", "")}
+    damaged = damaged_chunks(path)  # the summary can be intact around a damaged chunk
+    if damaged:
+        status = {
+            **(status or {}),
+            "status": "damaged",
+            "reason": f"{len(damaged)} chunk(s) fail their CRC ({damaged[0]}); "
+            f"`hman recover {path} -o OUT.mcap` keeps every intact chunk",
+        }
     duration = (stats.message_end_time - stats.message_start_time) * 1e-9 if stats.message_count else 0.0
     return {
         "file": str(path),
@@ -103,6 +112,7 @@ def summary(path: str | Path) -> dict[str, Any]:
         ],
         "metadata": metadata,
         "status": status,
+        "damaged_chunks": damaged,
     }
 
 
@@ -221,6 +231,9 @@ def inspect(args: argparse.Namespace) -> int:
             print(f"plot: {args.plot}")
     except RecordingError as exc:
         return _fail("inspect", exc)
+    if info["damaged_chunks"]:
+        print(f"hman inspect: {args.file}: damaged: {info['status']['reason']}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -146,27 +146,37 @@ def with_progress(on_cycle: Callable[[tuple[float, ...]], None] | None, every_s:
 
 
 @contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[dict[str, bool]]:
-    """SIGTERM behaves like Ctrl-C: KeyboardInterrupt in the main thread, so the trial stops,
-    the robot is shut down and the recording is closed. One is enough: later ones are ignored
-    while that clean-up runs (SIGKILL remains for a hung process)."""
-    state = {"terminated": False}
+def stop_signals() -> Iterator[dict[str, bool]]:
+    """Ctrl-C and SIGTERM stop the trial once: the first raises KeyboardInterrupt in the main
+    thread, so the trial stops, the robot is shut down and the recording is closed with the
+    trial's result; later ones are ignored while that clean-up runs (a second quick Ctrl-C used
+    to cut it short and lose the report, the timing and the estimates). SIGKILL remains for a hung
+    process; the drives then stop on their own (their master-heartbeat watch)."""
+    state = {"terminated": False, "stopping": False}
 
     def handler(signum: int, frame: object) -> None:
-        if state["terminated"]:
+        if state["stopping"]:
+            print(
+                "hman run: already stopping: the robot is being shut down and the recording closed",
+                file=sys.stderr,
+            )
             return
-        state["terminated"] = True
+        state["stopping"] = True
+        state["terminated"] = signum == signal.SIGTERM
         raise KeyboardInterrupt
 
+    # a campaign worker ignores SIGINT (its parent decides and sends SIGTERM): keep it so
+    sigs = [signal.SIGTERM] + ([signal.SIGINT] if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN else [])
     try:
-        old = signal.signal(signal.SIGTERM, handler)
+        old = {sig: signal.signal(sig, handler) for sig in sigs}
     except ValueError:  # not the main thread (run in-process by a test): leave it alone
         yield state
         return
     try:
         yield state
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 class RunError(RuntimeError):
@@ -212,7 +222,7 @@ def run_trial(
     """One trial exactly as ``hman run`` makes it (target, recorder, set-up, trial, shut-down,
     closing the recording); ``hman campaign`` workers call it too. ``status``: the live status
     line's stream (a terminal), ``say``: the progress lines. Raises :class:`RunError`."""
-    with sigterm_as_interrupt() as sig, target(args, cfg) as tgt:
+    with stop_signals() as sig, target(args, cfg) as tgt:
         if say is not None:
             say(
                 f"hman run: {', '.join(actions)} on {args.object or 'the object under the finger'} via {tgt.description}"
