@@ -58,6 +58,38 @@ def one_trial(obj: str, actions: str, record: Path | None) -> dict:
     return out
 
 
+def handoff_cpu(cycles: int = 20_000) -> float:
+    """The loop thread's CPU per cycle for the hand-off alone (8 frames, the record, the trial
+    sink's poll), into a pipe a ``cat`` process drains: µs."""
+    import os
+    import subprocess
+
+    from realtime.record import COLUMNS
+    from recording.handoff import HandoffBuffer
+    from recording.sinks import TrialSink
+
+    r, w = os.pipe()
+    cat = subprocess.Popen(["cat"], stdin=r, stdout=subprocess.DEVNULL)
+    os.close(r)
+    os.set_blocking(w, False)
+    buf = HandoffBuffer(w, len(COLUMNS), blocking=True)
+    sink = TrialSink(buf, [])
+    row = tuple(float(i) for i in range(len(COLUMNS)))
+    data = bytes(range(8))
+    c0 = time.thread_time()
+    for _ in range(cycles):
+        for _ in range(8):
+            buf.frame(1.7e9, 0x181, data, True)
+        buf.cycle(3, row)
+        sink.poll()
+        buf.cycle_done()
+    dt = time.thread_time() - c0
+    buf.flush()
+    os.close(w)
+    cat.wait()
+    return round(dt / cycles * 1e6, 2)
+
+
 def load_cost(path: Path, repeats: int) -> dict:
     from mcap.reader import make_reader
 
@@ -98,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         on["mb"] = round(on["bytes"] / 1e6, 2)
         on["mb_per_min"] = round(on["bytes"] / 1e6 / (on["robot_s"] / 60.0), 2)
         on.update(load_cost(path, a.loads))
+    on["handoff_loop_thread_cpu_us_per_cycle"] = handoff_cpu()
     res = {"no_record": off, "record": on}
     if a.json:
         print(json.dumps(res))
@@ -105,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"trial: {a.object}, {a.actions}, flat out, {on['cycles']} cycles ({on['robot_s']:.1f} s robot time)")
     for k in ("loop_compute_median_us", "loop_process_cpu_us_per_cycle", "recorder_process_cpu_us_per_cycle"):
         print(f"  {k:36s} no-record {off[k]:8.1f}   record {on[k]:8.1f}")
+    print(f"  hand-off alone on the loop thread: {on['handoff_loop_thread_cpu_us_per_cycle']} us CPU per cycle")
     print(f"  file: {on['mb']} MB, {on['mb_per_min']} MB/min of robot time, {on['messages']} messages")
     print(
         f"  load(): {on['load_cpu_s_per_30s']} s CPU, {on['load_wall_s_per_30s']} s wall per 30 s trial "

@@ -3,8 +3,10 @@
 * :mod:`.schema` — topics, schema names, schemas, record ↔ message helpers
 * :mod:`.reader` — :func:`load` a finished recording into arrays; :class:`RecordingError`
 * :mod:`.recover` — :func:`recover` a truncated recording into a valid, indexed file
-* :mod:`.handoff` — the loop's side: :class:`Recorder` packs cycles and frames into a buffer
-  and hands it to the recorder process over a non-blocking pipe (:mod:`.wire`)
+* :mod:`.recorder` — :class:`Recorder`, what the loop uses: it joins the hand-off buffer
+  (:mod:`.handoff`, records packed into a preallocated buffer and handed over a non-blocking
+  pipe, :mod:`.wire`), the writer process (:mod:`.spawn` starts it) and the event sinks
+  (:mod:`.sinks`: robot frames, flags and driver events; trial events, context and taps)
 * :mod:`.process` / :mod:`.writer` — the recorder process and its MCAP writing
 
 ``realtime`` (the loop records) and ``recognition`` (it reads) both import this package; it
@@ -12,7 +14,8 @@ imports neither (tests/test_architecture.py). Topics and fields are documented i
 docs/recording.md.
 """
 
-from .handoff import (
+from .reader import MAGIC, Recording, RecordingError, check_file, load, open_indexed, recover_hint
+from .recorder import (
     FLUSH_INTERVAL_S,
     Recorder,
     RecorderError,
@@ -20,7 +23,6 @@ from .handoff import (
     motor_velocity_matrix,
     recorder_priority,
 )
-from .reader import MAGIC, Recording, RecordingError, check_file, load, open_indexed, recover_hint
 from .recover import RecoverReport, compact, damaged_chunks, recover
 from .schema import (
     BATCH_CYCLES,
