@@ -267,3 +267,22 @@ def test_recover_keeps_the_intact_chunks_after_a_damaged_one(good: Path, tmp_pat
     assert 0 < total - kept < total // 4
     assert rec.status is not None and rec.status["status"] == "completed"  # its own closing status
     assert rec.metadata["hman.recovered"]["damaged_chunks"].startswith("chunk ")
+
+
+def test_a_format_1_recording_is_refused_naming_its_version(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Format 1 (per-cycle JSON) is not read: one line saying which version the file is."""
+    path = tmp_path / "v1.mcap"
+    with path.open("wb") as f:  # what format 1 looked like, written with the mcap package
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("hman.RobotState", "jsonschema", b'{"type":"object"}')
+        cid = w.register_channel("/hman/robot_state", "json", sid)
+        w.add_metadata("hman.trial", {"object": "sponge", "format_version": "1", "period_s": "0.001"})
+        w.add_message(cid, 1, b'{"timestamp":{"sec":0,"nsec":0},"cycle":0,"x_normal":0.0}', 1)
+        w.finish()
+    with pytest.raises(RecordingError, match="format version 1"):
+        load(path)
+    assert main(["replay", str(path)]) == 2
+    _one_clean_line(capsys.readouterr().err, path, "format version 1")
