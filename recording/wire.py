@@ -6,7 +6,8 @@ A sequence of self-delimiting little-endian records; the first byte says which:
 * CYCLE   ``<B I I {n}d``: sequence number, flags (bit 0 drives fresh, bit 1 force fresh), the
   loop record (``realtime.record.COLUMNS`` order; n given in BEGIN)
 * EVENT   ``<B B d H`` + UTF-8 JSON ``[action, what]``: source (0 trial, 1 driver), time, length
-* CONTROL ``<B I`` + UTF-8 JSON: BEGIN (metadata, attachments, columns …) and END (status …)
+* CONTROL ``<B I`` + UTF-8 JSON: BEGIN (metadata, attachments, columns …), END (status …) and
+  ``restitution`` (a tap's estimate, in line with the cycle it was measured in)
 * CONTEXT ``<B d d``: the trial context changed: surface x⊥, probe κ (NaN: unset); belongs to the
   cycle record just before it
 
