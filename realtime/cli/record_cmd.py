@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from recognition.recording import (
+from recording import (
     META_RECOVERED,
     META_STATUS,
     META_TRIAL,
@@ -16,6 +16,7 @@ from recognition.recording import (
     Recording,
     RecordingError,
     check_file,
+    damaged_chunks,
     load,
     open_indexed,
     recover,
@@ -52,6 +53,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     c.add_argument("file", metavar="IN")
     c.add_argument("-o", "--output", metavar="OUT", help="default: IN with .recovered.mcap")
+    c.add_argument("--force", action="store_true", help="replace OUT if it exists (never IN itself)")
     c.set_defaults(func=recover_cmd)
 
 
@@ -87,6 +89,14 @@ def summary(path: str | Path) -> dict[str, Any]:
     if status is None and META_STATUS in metadata:
         m = metadata[META_STATUS]
         status = {"status": m.get("status", ""), "reason": m.get("reason", "")}
+    damaged = damaged_chunks(path)  # the summary can be intact around a damaged chunk
+    if damaged:
+        status = {
+            **(status or {}),
+            "status": "damaged",
+            "reason": f"{len(damaged)} chunk(s) fail their CRC ({damaged[0]}); "
+            f"`hman recover {path} -o OUT.mcap` keeps every intact chunk",
+        }
     duration = (stats.message_end_time - stats.message_start_time) * 1e-9 if stats.message_count else 0.0
     return {
         "file": str(path),
@@ -102,6 +112,7 @@ def summary(path: str | Path) -> dict[str, Any]:
         ],
         "metadata": metadata,
         "status": status,
+        "damaged_chunks": damaged,
     }
 
 
@@ -220,6 +231,9 @@ def inspect(args: argparse.Namespace) -> int:
             print(f"plot: {args.plot}")
     except RecordingError as exc:
         return _fail("inspect", exc)
+    if info["damaged_chunks"]:
+        print(f"hman inspect: {args.file}: damaged: {info['status']['reason']}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -272,7 +286,7 @@ def recover_cmd(args: argparse.Namespace) -> int:
     src = Path(args.file)
     out = Path(args.output) if args.output else src.with_name(src.stem + ".recovered.mcap")
     try:
-        rep = recover(src, out)
+        rep = recover(src, out, force=args.force)
     except RecordingError as exc:
         return _fail("recover", exc)
     print(rep.line())

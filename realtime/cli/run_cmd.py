@@ -20,7 +20,7 @@ from .common import Target, add_bus_args, load, target
 
 if TYPE_CHECKING:
     # The recorder (and the recording format under it) is imported when a run records.
-    from ..recorder import Recorder, RecorderReport
+    from recording import Recorder, RecorderReport
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -48,6 +48,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="MCAP file to record the trial to (default: recordings/<object>-<UTC time>.mcap)",
     )
     rec.add_argument("--no-record", action="store_true", help="do not record the trial")
+    p.add_argument("--force", action="store_true", help="overwrite the --record file if it exists")
     p.add_argument(
         "--progress",
         type=float,
@@ -82,7 +83,7 @@ def recording_path(args: argparse.Namespace) -> Path | None:
         return None
     if args.record:
         return Path(args.record)
-    from ..recorder import default_path
+    from ..trial_meta import default_path
 
     path = default_path(args.object)
     k = 1
@@ -96,7 +97,10 @@ def make_recorder(
     args: argparse.Namespace, cfg: HManConfig, tgt: Target, actions: list[str], path: Path
 ) -> Recorder:
     """The recorder for this run, started (its process spawns while the robot is set up)."""
-    from ..recorder import Recorder, config_attachments, recorder_priority, trial_metadata
+    from recording import Recorder, recorder_priority
+
+    from ..record import COLUMNS
+    from ..trial_meta import config_attachments, trial_metadata
 
     emulated = tgt.emulator is not None
     seed = args.seed if args.seed is not None else (cfg.plant.seed if emulated else None)
@@ -111,10 +115,13 @@ def make_recorder(
         cfg=cfg,
         config_path=args.config,
     )
+    if path.exists() and not getattr(args, "force", False):
+        raise RunError(f"{path} exists: refusing to overwrite a recording; give another --record path or add --force")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.open("wb").close()  # fail here, before the robot moves, if the file cannot be written
     rec = Recorder(
         path,
+        columns=COLUMNS,
         metadata=meta,
         attachments=config_attachments(cfg, args.config, emulated),
         blocking=args.pace == "flat-out",  # nobody waits on a deadline: back-pressure, never drop
@@ -139,27 +146,37 @@ def with_progress(on_cycle: Callable[[tuple[float, ...]], None] | None, every_s:
 
 
 @contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[dict[str, bool]]:
-    """SIGTERM behaves like Ctrl-C: KeyboardInterrupt in the main thread, so the trial stops,
-    the robot is shut down and the recording is closed. One is enough: later ones are ignored
-    while that clean-up runs (SIGKILL remains for a hung process)."""
-    state = {"terminated": False}
+def stop_signals() -> Iterator[dict[str, bool]]:
+    """Ctrl-C and SIGTERM stop the trial once: the first raises KeyboardInterrupt in the main
+    thread, so the trial stops, the robot is shut down and the recording is closed with the
+    trial's result; later ones are ignored while that clean-up runs (a second quick Ctrl-C used
+    to cut it short and lose the report, the timing and the estimates). SIGKILL remains for a hung
+    process; the drives then stop on their own (their master-heartbeat watch)."""
+    state = {"terminated": False, "stopping": False}
 
     def handler(signum: int, frame: object) -> None:
-        if state["terminated"]:
+        if state["stopping"]:
+            print(
+                "hman run: already stopping: the robot is being shut down and the recording closed",
+                file=sys.stderr,
+            )
             return
-        state["terminated"] = True
+        state["stopping"] = True
+        state["terminated"] = signum == signal.SIGTERM
         raise KeyboardInterrupt
 
+    # a campaign worker ignores SIGINT (its parent decides and sends SIGTERM): keep it so
+    sigs = [signal.SIGTERM] + ([signal.SIGINT] if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN else [])
     try:
-        old = signal.signal(signal.SIGTERM, handler)
+        old = {sig: signal.signal(sig, handler) for sig in sigs}
     except ValueError:  # not the main thread (run in-process by a test): leave it alone
         yield state
         return
     try:
         yield state
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 class RunError(RuntimeError):
@@ -205,7 +222,7 @@ def run_trial(
     """One trial exactly as ``hman run`` makes it (target, recorder, set-up, trial, shut-down,
     closing the recording); ``hman campaign`` workers call it too. ``status``: the live status
     line's stream (a terminal), ``say``: the progress lines. Raises :class:`RunError`."""
-    with sigterm_as_interrupt() as sig, target(args, cfg) as tgt:
+    with stop_signals() as sig, target(args, cfg) as tgt:
         if say is not None:
             say(
                 f"hman run: {', '.join(actions)} on {args.object or 'the object under the finger'} via {tgt.description}"
@@ -227,7 +244,7 @@ def run_trial(
                     on_cycle = with_progress(on_cycle, args.progress)
                 trial = Trial(robot, cfg, actions, pace=args.pace, status=status, on_cycle=on_cycle)
                 if recorder is not None:
-                    from ..recorder import RecorderError
+                    from recording import RecorderError
 
                     try:
                         recorder.begin(robot, trial)

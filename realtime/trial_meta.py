@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from hman_driver.config import HManConfig, config_dir, default_config_path, resolve, to_plain
-from recognition.recording import FORMAT_VERSION, RESOLVED_CONFIG
+from recording import FORMAT_VERSION, RESOLVED_CONFIG
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 
 
 def software_version() -> str:
@@ -110,9 +110,3 @@ def trial_metadata(
         meta[k] = str(v)
     return meta
 
-
-def sensor_metadata(robot: Any) -> dict[str, str]:
-    """What the force sensor's set-up read (serial, firmware, calibration slot, counts per unit,
-    units), for the ``hman.trial`` record; empty before set-up."""
-    info = getattr(getattr(robot, "netft", None), "info", None)
-    return info.metadata() if info is not None else {}
