@@ -65,8 +65,8 @@ def handoff_cpu(cycles: int = 20_000) -> float:
     import subprocess
 
     from realtime.record import COLUMNS
-    from recording.handoff import HandoffBuffer
-    from recording.sinks import TrialSink
+    from recognition.recording.handoff import HandoffBuffer
+    from recognition.recording.sinks import TrialSink
 
     r, w = os.pipe()
     cat = subprocess.Popen(["cat"], stdin=r, stdout=subprocess.DEVNULL)
@@ -93,7 +93,7 @@ def handoff_cpu(cycles: int = 20_000) -> float:
 def load_cost(path: Path, repeats: int) -> dict:
     from mcap.reader import make_reader
 
-    from recording import load
+    from recognition.recording import load
 
     with path.open("rb") as f:
         stats = make_reader(f).get_summary().statistics

@@ -26,7 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from recording import META_STATUS, META_TRIAL, RESOLVED_CONFIG, RecordingError, check_file, open_indexed
+from recognition.recording import (
+    META_STATUS,
+    META_TRIAL,
+    RESOLVED_CONFIG,
+    RecordingError,
+    check_file,
+    open_indexed,
+)
 
 DEFAULT_ACTIONS = ("tap", "indentation", "sliding")
 STOP_GRACE_S = 120.0  # how long a stopped campaign waits for running trials to close their files

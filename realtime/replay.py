@@ -21,7 +21,7 @@ import numpy as np
 from estimation import DualEKF
 from hman_driver.config import HManConfig
 from hman_driver.config.loader import load_dataclass
-from recording import RESOLVED_CONFIG, Recording, RecordingError
+from recognition.recording import RESOLVED_CONFIG, Recording, RecordingError
 
 from .actions import ActionError, Context
 from .record import COLUMNS, INDEX, Series
@@ -83,6 +83,20 @@ def _context_at(rec: Recording) -> list[tuple[int, float | None, float | None]]:
     return [(int(m["cycle"]), m.get("surface_x"), m.get("kappa_probe")) for m in rec.context]
 
 
+def _complete_rows(rec: Recording) -> tuple[int, str]:
+    """How many leading rows have every replay input and the action (a recovered file's last
+    batches may hold some topics' cycles and not others: NaN there), and a note if rows were cut."""
+    needed = np.column_stack([rec[c] for c in (*INPUTS, "action")]) if len(rec) else np.zeros((0, 1))
+    gaps = np.flatnonzero(np.isnan(needed).any(axis=1))
+    if not gaps.size:
+        return len(rec), ""
+    n = int(gaps[0])
+    return n, (
+        f"{len(rec) - n} of {len(rec)} cycles from cycle {int(rec['cycle'][n])} on lack some topics "
+        f"(the file was cut short there): replayed the first {n}"
+    )
+
+
 def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "") -> ReplayResult:
     """Re-run the DEKF over ``rec`` with ``cfg`` (default: the recorded config)."""
     if cfg is None:
@@ -91,11 +105,10 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
     missing = [c for c in (*INPUTS, *ESTIMATES, "action") if c not in rec]
     if missing:
         raise RecordingError(rec.path, f"recording lacks {', '.join(missing)}: cannot replay the estimator")
-    n = len(rec)
-    cols = {c: rec[c] for c in INPUTS}
-    incomplete = ""
-    cyc = rec["cycle"]
-    if n and (np.any(np.diff(cyc) != 1) or np.isnan(np.column_stack([cols[c] for c in INPUTS])).any()):
+    n, incomplete = _complete_rows(rec)
+    cols = {c: rec[c][:n] for c in INPUTS}
+    cyc = rec["cycle"][:n]
+    if n and np.any(np.diff(cyc) != 1):
         incomplete = "cycles are missing from the recording: the replay cannot follow the loop exactly"
     # What Trial.run does with the estimator, step for step:
     params = dekf_params(cfg)
@@ -107,7 +120,7 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
     u_acting = collections.deque([(0.0, 0.0)] * (cfg.loop.actuation_delay_cycles + 1))
     un, ut, xn, xt, fn = (cols[c].tolist() for c in ("u_n", "u_t", "x_n", "x_t", "f_n"))
     fresh = (cols["drives_fresh"] == 1.0).tolist()
-    action = rec["action"].tolist()
+    action = rec["action"][:n].tolist()
     cycles = cyc.tolist()
     seq = rec.sequence
     changes = _context_at(rec)
@@ -153,7 +166,7 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
         th = dekf.theta
         out[k] = (th[0], th[1], th[2], dekf.mu)
     replayed = {name: out[:, i] for i, name in enumerate(ESTIMATES)}
-    recorded = {name: rec[name] for name in ESTIMATES}
+    recorded = {name: rec[name][:n] for name in ESTIMATES}
     diff = {}
     for name in ESTIMATES:
         d = np.abs(replayed[name] - recorded[name])

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hman_driver.config import HManConfig, config_dir, default_config_path, resolve, to_plain
-from recording import FORMAT_VERSION, RESOLVED_CONFIG
+from recognition.recording import FORMAT_VERSION, RESOLVED_CONFIG
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from recording import Recording, RecordingError, load
+from recognition.recording import Recording, RecordingError, load
 
 # The loop columns recognition uses (docs/recording.md): forces, normal position, the DEKF's
 # estimates and the running action.

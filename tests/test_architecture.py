@@ -14,9 +14,11 @@ FORBIDDEN = {
     "hman_driver": {"realtime", "estimation", "sim_backend", "recognition"},
     "estimation": {"can", "canopen", "realtime", "hman_driver", "sim_backend", "recognition"},
     "recognition": {"can", "canopen", "realtime", "sim_backend"},
-    # the recording format, its writer process, reader and recover: imported by the loop and by
-    # recognition, importing neither (hman_driver only for type annotations of the hand-off)
-    "recording": {"can", "canopen", "realtime", "recognition", "sim_backend"},
+    # the recording format, its writer process, reader and recover: the one part of recognition
+    # the loop imports; it imports neither the loop nor the rest of recognition (hman_driver only
+    # for type annotations of the hand-off)
+    "recognition/recording": {"can", "canopen", "realtime", "sim_backend", "recognition.classify",
+                              "recognition.features", "recognition.dataset", "recognition.report"},
     "realtime": {"sim_backend", "recognition"},
     "sim_backend": {"realtime", "estimation", "recognition"},
 }
@@ -26,9 +28,11 @@ EXCEPT = {
     ("realtime", "sim_backend"): ("realtime/cli/", "realtime/bench/"),
     ("realtime", "recognition"): ("realtime/cli/",),
 }
-# package → modules of a forbidden package it may import all the same (none today: the recording
-# format, which both realtime and recognition need, is the package ``recording`` of its own).
-ALLOWED_MODULES: dict[tuple[str, str], set[str]] = {}
+# package → modules of a forbidden package it may import all the same: the recording format, which
+# both realtime and recognition need (its home is recognition.recording).
+ALLOWED_MODULES: dict[tuple[str, str], set[str]] = {
+    ("realtime", "recognition"): {"recognition.recording"},
+}
 
 
 def imports(path: Path) -> set[str]:
@@ -54,7 +58,8 @@ def test_package_imports_follow_the_arrows(package: str) -> None:
             if allowed and rel.startswith(allowed):
                 continue
             submodules = {m for m in found if m.startswith(mod + ".")}
-            if submodules and submodules <= ALLOWED_MODULES.get((package, mod), set()):
+            ok = ALLOWED_MODULES.get((package, mod), set())
+            if submodules and all(any(m == a or m.startswith(a + ".") for a in ok) for m in submodules):
                 continue
             bad.append(f"{rel} imports {mod}")
     assert not bad, "\n".join(bad)

@@ -21,7 +21,7 @@ from realtime.cli.campaign_cmd import run_one
 from recognition import report
 from recognition.dataset import load_campaign, load_trial, trial_from_recording
 from recognition.features import mp_features
-from recording import RecordingError, load
+from recognition.recording import RecordingError, load
 
 pytestmark = pytest.mark.slow
 

@@ -19,8 +19,8 @@ from recorded import relaxed_config
 
 from realtime.cli import main
 from realtime.replay import replay
-from recording import MAGIC, RecordingError, load
-from recording.handoff import HANDOFF_CYCLES as BATCH_CYCLES
+from recognition.recording import MAGIC, RecordingError, load
+from recognition.recording.handoff import HANDOFF_CYCLES as BATCH_CYCLES
 
 ROOT = Path(__file__).resolve().parents[1]
 MAX_LOSS_S = 0.25  # the issue's bound: data lost on a SIGKILL
@@ -204,7 +204,7 @@ def test_a_second_quick_ctrl_c_keeps_the_report_and_the_closing_status(
     """Ctrl-C, then another while the robot is shut down: the trial's report and a closing status
     with its timing and estimates (format 1 lost both). In-process, signals to this process."""
     import realtime.cli.run_cmd as run_cmd
-    from recording import Recorder
+    from recognition.recording import Recorder
 
     def first_ctrl_c(on_cycle, every_s):  # type: ignore[no-untyped-def]
         n = [0]

@@ -9,13 +9,14 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from recorded import record_tap
 
 from realtime.cli import main
-from recording import RecordingError, load, recover
+from recognition.recording import RecordingError, load, recover
 
 HINT = "hman recover"
 
@@ -286,3 +287,18 @@ def test_a_format_1_recording_is_refused_naming_its_version(
         load(path)
     assert main(["replay", str(path)]) == 2
     _one_clean_line(capsys.readouterr().err, path, "format version 1")
+
+
+def test_replay_stops_where_a_cut_file_lacks_some_topics(good: Path) -> None:
+    """A recovered file's last batches may cover a cycle on some topics only (NaN in the others):
+    the replay runs over the rows that have every input and says how many it left out."""
+    from realtime.replay import replay
+
+    rec = load(good)
+    n = len(rec)
+    rec.columns["action"] = rec["action"].copy()
+    rec.columns["action"][n - 7 :] = np.nan  # the estimator topic's last batch did not make it
+    res = replay(rec)
+    assert res.cycles == n - 7
+    assert f"7 of {n} cycles" in res.incomplete
+    assert all(v == 0.0 for v in res.max_abs_diff.values())  # the rows it did replay are exact

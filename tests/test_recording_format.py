@@ -15,7 +15,7 @@ import pytest
 
 from estimation.restitution import RestitutionResult
 from realtime.record import COLUMNS
-from recording import (
+from recognition.recording import (
     CONTEXT,
     CYCLE_TOPICS,
     EVENTS,
@@ -39,8 +39,8 @@ from recording import (
     to_time,
     wire,
 )
-from recording.cdr import Encoder, Member, decode
-from recording.schema import markdown_tables, members
+from recognition.recording.cdr import Encoder, Member, decode
+from recognition.recording.schema import markdown_tables, members
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -122,7 +122,7 @@ def test_every_loop_column_is_recorded() -> None:
     """A column added to the loop record without a field here would silently not be recorded."""
     assert recorded_columns() == set(COLUMNS), (
         f"not recorded: {sorted(set(COLUMNS) - recorded_columns())}; "
-        f"unknown: {sorted(recorded_columns() - set(COLUMNS))} — add them to recording/schema.py"
+        f"unknown: {sorted(recorded_columns() - set(COLUMNS))} — add them to recognition/recording/schema.py"
     )
 
 
@@ -258,13 +258,13 @@ def test_docs_list_every_topic_and_field() -> None:
     generated ones."""
     doc = (ROOT / "docs" / "recording.md").read_text(encoding="utf-8")
     assert markdown_tables() in doc, (
-        "docs/recording.md is out of step with recording/schema.py; regenerate the tables with "
-        'python -c "from recording.schema import markdown_tables as m; print(m())"'
+        "docs/recording.md is out of step with recognition/recording/schema.py; regenerate the tables with "
+        'python -c "from recognition.recording.schema import markdown_tables as m; print(m())"'
     )
 
 
 def test_the_hand_off_buffer_holds_a_batch_of_cycles_with_their_frames() -> None:
-    from recording.handoff import HANDOFF_CYCLES as BATCH_CYCLES
+    from recognition.recording.handoff import HANDOFF_CYCLES as BATCH_CYCLES
 
     cyc = wire.cycle_struct(len(COLUMNS))
     need = BATCH_CYCLES * (cyc.size + 12 * wire.FRAME.size) + wire.EVENT.size + wire.EVENT_TEXT_MAX

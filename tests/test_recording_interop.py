@@ -13,7 +13,7 @@ import pytest
 from mcap.reader import make_reader
 from recorded import record_tap
 
-from recording import TOPICS, load
+from recognition.recording import TOPICS, load
 
 TS = Path(__file__).resolve().parent / "mcap_ts"
 

@@ -24,7 +24,15 @@ from realtime.record import COLUMNS
 from realtime.replay import replay
 from realtime.trial import Trial, TrialResult
 from realtime.trial_meta import config_attachments, trial_metadata
-from recording import BATCH_CYCLES, CYCLE_TOPICS, RESOLVED_CONFIG, Recorder, Recording, decode_batch, load
+from recognition.recording import (
+    BATCH_CYCLES,
+    CYCLE_TOPICS,
+    RESOLVED_CONFIG,
+    Recorder,
+    Recording,
+    decode_batch,
+    load,
+)
 
 OVERRIDES = {"actions": {"indentation": {"duration_s": 1.0}}, **HEARTBEAT}
 ACTIONS = ["tap", "indentation"]

@@ -12,7 +12,7 @@ import numpy as np
 
 from hman_driver.config import load_scenario
 from hman_driver.robot import HMan
-from recording import Recorder, recorder_priority
+from recognition.recording import Recorder, recorder_priority
 
 from ..actions.trajectory import Trajectory
 from ..clock import sleep_reference

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from recording import (
+from recognition.recording import (
     META_RECOVERED,
     META_STATUS,
     META_TRIAL,

@@ -20,7 +20,7 @@ from .common import Target, add_bus_args, load, target
 
 if TYPE_CHECKING:
     # The recorder (and the recording format under it) is imported when a run records.
-    from recording import Recorder, RecorderReport
+    from recognition.recording import Recorder, RecorderReport
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -97,7 +97,7 @@ def make_recorder(
     args: argparse.Namespace, cfg: HManConfig, tgt: Target, actions: list[str], path: Path
 ) -> Recorder:
     """The recorder for this run, started (its process spawns while the robot is set up)."""
-    from recording import Recorder, recorder_priority
+    from recognition.recording import Recorder, recorder_priority
 
     from ..record import COLUMNS
     from ..trial_meta import config_attachments, trial_metadata
@@ -244,7 +244,7 @@ def run_trial(
                     on_cycle = with_progress(on_cycle, args.progress)
                 trial = Trial(robot, cfg, actions, pace=args.pace, status=status, on_cycle=on_cycle)
                 if recorder is not None:
-                    from recording import RecorderError
+                    from recognition.recording import RecorderError
 
                     try:
                         recorder.begin(robot, trial)

@@ -1,6 +1,6 @@
 """The loop's handle on the recorder process: spawn it, wait for it, read its report.
 
-``python -m recording.process`` in a fresh interpreter (nothing of the loop's process — bus,
+``python -m recognition.recording.process`` in a fresh interpreter (nothing of the loop's process — bus,
 emulator threads, ``__main__`` — is copied or re-run), with the hand-off pipe's read end and a
 status pipe passed as file descriptors. The status pipe carries one JSON line when the process
 is ready (or could not create the file) and one with its report when the file is finished.
@@ -36,7 +36,7 @@ class RecorderProcess:
         env = dict(os.environ)
         # the child imports this package however the parent found it (checkout or install)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PACKAGE_ROOT), env.get("PYTHONPATH", "")) if p)
-        cmd = [sys.executable, "-m", "recording.process", "--data-fd", str(r), "--status-fd", str(sw)]
+        cmd = [sys.executable, "-m", "recognition.recording.process", "--data-fd", str(r), "--status-fd", str(sw)]
         cmd += ["--path", str(path), "--options", json.dumps(dict(options))]
         try:
             self.proc = subprocess.Popen(cmd, pass_fds=(r, sw), env=env, stdin=subprocess.DEVNULL)

@@ -3,7 +3,7 @@
 :class:`Recorder` is what the loop's code uses; it only joins the three pieces:
 
 * :class:`.handoff.HandoffBuffer` — the records the loop packs and hands over the pipe;
-* :class:`.spawn.RecorderProcess` — the writer process (``python -m recording.process``),
+* :class:`.spawn.RecorderProcess` — the writer process (``python -m recognition.recording.process``),
   started before the loop, pinned away from its CPU, finishing the file when the pipe closes;
 * :class:`.sinks.RobotSink` / :class:`.sinks.TrialSink` — what is watched each cycle: frames,
   freshness flags and driver events on the robot; events, context and taps on the trial.

@@ -380,7 +380,7 @@ def _annotation_schema(annotation: str) -> dict[str, Any]:
         return {"type": "string"}
     if a in ("tuple[float,float]", "tuple[float,float]|None"):
         return {"type": ["array", "null"], "items": NUMBER_OR_NULL, "minItems": 2, "maxItems": 2}
-    raise TypeError(f"RestitutionResult field annotation {annotation!r}: add it to recording/schema.py")
+    raise TypeError(f"RestitutionResult field annotation {annotation!r}: add it to recognition/recording/schema.py")
 
 
 #: every field of estimation.restitution.RestitutionResult, in order (derived, not listed by hand)
@@ -768,7 +768,7 @@ def _json_table(t: Topic) -> list[str]:
 def markdown_tables() -> str:
     """The topic tables of docs/recording.md, generated from the schemas (a test keeps the doc
     in step; regenerate with
-    ``python -c "from recording.schema import markdown_tables as m; print(m())"``)."""
+    ``python -c "from recognition.recording.schema import markdown_tables as m; print(m())"``)."""
     out = []
     for t in TOPICS:
         enc = f"{t.message_encoding} / {t.schema_encoding}"

@@ -1,7 +1,7 @@
 """The recorder process: reads the hand-off pipe, decodes, writes the MCAP file.
 
 Started by :class:`recording.Recorder` before the loop runs, as
-``python -m recording.process`` with the pipes passed as file descriptors (a fresh
+``python -m recognition.recording.process`` with the pipes passed as file descriptors (a fresh
 interpreter: nothing of the loop's process — bus, emulator threads, ``__main__`` — is copied or
 re-run), and pinned away from the loop's CPU. It ignores SIGINT and SIGTERM: a Ctrl-C reaches the whole process group, and the
 recording must outlive the loop long enough to be closed. It ends when the loop closes the pipe
@@ -219,7 +219,7 @@ def recorder_main(data_fd: int, status_fd: int, path: str, options: dict[str, An
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m recording.process", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m recognition.recording.process", description=__doc__)
     p.add_argument("--data-fd", type=int, required=True, help="read end of the hand-off pipe")
     p.add_argument("--status-fd", type=int, required=True, help="write end of the status pipe")
     p.add_argument("--path", required=True)
