@@ -11,7 +11,13 @@ drives:
   nodes:
     - {name: motor1, node_id: 1, motor_sign: 1}
     - {name: motor2, node_id: 2, motor_sign: 1}
-  rated_torque_nm: 0.2        # 0x6076; target/actual torque travel in per-mille of this
+  # Per-mille torques (0x6071, 0x6077, 0x6072) are per mille of: rated_torque (0x6076, written
+  # from rated_torque_nm; null: read from the drive), rated_current (the drive's rated current
+  # times torque_constant_nm_per_a, e.g. a Nanotec C5-E) or explicit (rated_torque_nm as given).
+  # A node may override torque_reference / rated_torque_nm / torque_constant_nm_per_a.
+  torque_reference: rated_torque
+  rated_torque_nm: 0.2        # N·m at 1000 per mille
+  torque_constant_nm_per_a: null
   max_torque_permille: 3000   # 0x6072
   encoder_increments_per_rev: 40000   # 0x608F (10000-line encoder, quadrature)
   heartbeat_producer_ms: 20   # 0x1017
@@ -24,7 +30,8 @@ drives:
   master_heartbeat_timeout_ms: 100
   abort_connection: quick_stop   # fault | disable_voltage | quick_stop
   sdo_timeout_s: 0.5
-  state_timeout_s: 1.0
+  state_timeout_s: 1.0        # per 402 state transition
+  boot_timeout_s: 2.0         # per boot-up wait (a second one follows an NMT reset node)
   # PDO mapping written into both drives over SDO at start-up. The 1 kHz path carries only what
   # changes every cycle; control/status words travel on change. Worst case 77 % of 1 Mbit/s at 1 kHz.
   pdos:

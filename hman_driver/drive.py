@@ -12,6 +12,7 @@ what was awaited, :class:`DriveFaultError` the drive's error code (0x603F).
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -31,17 +32,43 @@ from .cia402 import (
     next_state,
 )
 from .codecs.pdo import PdoCodec
-from .codecs.scaling import increments_to_rad, rated_torque_to_wire
+from .codecs.scaling import (
+    increments_to_rad,
+    milliamps_to_amps,
+    rated_torque_from_wire,
+    rated_torque_to_wire,
+    torque_per_thousand_from_current,
+)
 from .config import DriveNodeConfig, DrivesConfig, PdoConfig, resolve
+from .drive_eds import (
+    SUPPORTED_MODES_CST_BIT,
+    EdsRefusal,
+    Skipped,
+    find,
+    plan_configuration,
+    rated_current_object,
+)
 from .emcy import EMCY_BASE, Emcy, decode_emcy, emcy_text
 
-DEVICE_TYPE = 0x00020192  # CiA 402 (0x192), servo drive (0x0002)
+log = logging.getLogger(__name__)
+
+# CiA 301 0x1000: bits 0-15 the device profile number, bits 16-31 additional information
+# (for CiA 402, the device class: 0x0002 servo drive, 0x0006 e.g. the Nanotec C5-E's value).
+DEVICE_PROFILE_402 = 0x0192
+DEVICE_TYPE = 0x00020192  # CiA 402 servo drive: what config/drive.eds declares
+# CiA 301 0x1029:01 "communication error" behaviour: 0 = to PRE-OPERATIONAL (if OPERATIONAL),
+# 1 = no NMT change, 2 = to STOPPED. The master writes 0: on a lost master (heartbeat-consumer
+# timeout) the drive's PDOs stop, so no stale RPDO can act, while SDO stays available to read out
+# what happened; 0x6007 (drives.abort_connection) still stops the motor. The master's heartbeat
+# supervision then sees PRE-OPERATIONAL and stops a trial (a drive that left OPERATIONAL).
+ERROR_BEHAVIOUR_COMMUNICATION = 0
 PDO_INVALID = 1 << 31
 PDO_NO_RTR = 1 << 30
 TRANSMISSION_SYNC = 1  # every SYNC
 TRANSMISSION_EVENT = 255  # device-profile event: on change (TPDO), on reception (RPDO)
 
 _NMT_OPERATIONAL = 5
+_NMT_BOOT_UP = 0
 _FAULTY = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
 
 
@@ -116,7 +143,9 @@ class Cia402Drive:
         self.network = network
         self._who = f"drive {self.name} (node {self.node_id})"
         if eds_path is None:
-            eds_path = resolve(None, drives_cfg.eds_file)
+            eds_path = resolve(None, drives_cfg.eds_file_for(node_cfg))
+        self.eds_path = Path(eds_path)
+        self.torque = drives_cfg.torque_for(node_cfg)
         self.node = canopen.RemoteNode(self.node_id, str(eds_path))
         self.node.sdo.RESPONSE_TIMEOUT = drives_cfg.sdo_timeout_s
         network.add_node(self.node)
@@ -126,37 +155,118 @@ class Cia402Drive:
         self._emcy_cond = threading.Condition()
         self._hb_cond = threading.Condition()
         self._hb_state: int | None = None
+        self._boot_ups = 0
+        self.skipped: tuple[Skipped, ...] = ()  # what configure() left out (EDS lacks it)
+        self.identity: dict[str, int | str] = {}  # device type, 0x1018, 0x100A as read by configure()
+        self.rated_torque_nm: float | None = (
+            self.torque.rated_torque_nm if self.torque.reference == "explicit" else None
+        )
         network.subscribe(EMCY_BASE + self.node_id, self._on_emcy)
         self.node.nmt.add_heartbeat_callback(self._on_heartbeat)
 
     # ------------------------------------------------------------------ configuration
     def configure(self) -> None:
-        """Bring the drive to PRE-OPERATIONAL and write the whole configuration by SDO.
+        """Bring the drive to PRE-OPERATIONAL and write the configuration its EDS allows, by SDO.
 
-        Checks the device type (0x1000) and the encoder resolution (0x608F); writes the heartbeat
-        time (0x1017), the master supervision (consumer heartbeat 0x1016, abort connection option
-        0x6007) when the master sends a heartbeat, the PDO set of ``drives_cfg.pdos`` (PDOs not in it are switched off), the
-        rated torque (0x6076, mN·m) and torque limit (0x6072); selects cyclic synchronous torque
-        (0x6060 = 10) and waits for 0x6061 to confirm it.
+        First, without any SDO, the node's own EDS is checked for what the stack needs
+        (:func:`hman_driver.drive_eds.plan_configuration`): a missing required object is a
+        :class:`DriveConfigError` naming it and its purpose; a missing optional one is logged once
+        and listed in :attr:`skipped`. Then: device type (0x1000, profile 402), supported modes
+        (0x6502, CST), identity (0x1018, 0x100A, for ``hman check``), heartbeat time (0x1017),
+        error behaviour (0x1029:01), master supervision (0x1016, 0x6007), the PDO set of
+        ``drives.pdos`` (PDOs not in it are switched off), torque scaling (0x6076 or the rated
+        current), torque limit (0x6072), encoder resolution (0x608F) and the CST mode request.
         """
+        try:
+            self.skipped = plan_configuration(self.node.object_dictionary, self.cfg, self.torque, self._who)
+        except EdsRefusal as exc:
+            raise DriveConfigError(f"{exc} (EDS {self.eds_path.name})", self.node_id) from None
+        for skip in self.skipped:
+            log.warning("%s: %s", self._who, skip)
         self.node.nmt.state = "PRE-OPERATIONAL"
-        device_type = self._read(0x1000)
-        if device_type != DEVICE_TYPE:
-            raise DriveConfigError(
-                f"{self._who}: device type 0x1000 is 0x{device_type:08X}, expected "
-                f"0x{DEVICE_TYPE:08X} (CiA 402 servo drive); wrong node id or wrong device?",
-                self.node_id,
-            )
+        self._check_device_type()
+        self._check_supported_modes()
+        self._read_identity()
         self._write(0x1017, 0, self.cfg.heartbeat_producer_ms)
         if self.cfg.master_heartbeat_ms > 0:
+            if self._has(0x1029, 1):
+                self._write(0x1029, 1, ERROR_BEHAVIOUR_COMMUNICATION)
             # CiA 301 7.5.2.20: bits 16-23 the producer's node id, bits 0-15 the time in ms.
             # The drive watches from the first heartbeat it receives after this write.
             self._write(0x6007, 0, ABORT_CONNECTION_CODES[self.cfg.abort_connection])
             self._write(0x1016, 1, (self.cfg.master_node_id << 16) | self.cfg.master_heartbeat_timeout_ms)
         self._pdos = self._configure_pdos()
-        self._write(0x6076, 0, rated_torque_to_wire(self.cfg.rated_torque_nm))
-        self._write(0x6072, 0, self.cfg.max_torque_permille)
-        self._check_encoder()
+        self.rated_torque_nm = self._configure_torque_scaling()
+        if self._has(0x6072):
+            self._write(0x6072, 0, self.cfg.max_torque_permille)
+        if self._has(0x608F, 1) and self._has(0x608F, 2):
+            self._check_encoder()
+        self.request_cst()
+
+    def _has(self, index: int, subindex: int = 0) -> bool:
+        return find(self.node.object_dictionary, index, subindex) is not None
+
+    def _check_device_type(self) -> None:
+        device_type = self._read(0x1000)
+        self.identity["device type"] = device_type
+        if device_type & 0xFFFF != DEVICE_PROFILE_402:
+            raise DriveConfigError(
+                f"{self._who}: device type 0x1000 is 0x{device_type:08X}, expected a CiA 402 drive "
+                f"(profile 0x{DEVICE_PROFILE_402:04X} = 402 in the low 16 bits, e.g. 0x{DEVICE_TYPE:08X}); "
+                "wrong node id or wrong device?",
+                self.node_id,
+            )
+
+    def _check_supported_modes(self) -> None:
+        if not self._has(0x6502):
+            return
+        modes = self._read(0x6502)
+        if not modes & SUPPORTED_MODES_CST_BIT:
+            raise DriveConfigError(
+                f"{self._who}: refused before any enable: supported drive modes 0x6502 is 0x{modes:08X}, "
+                "bit 9 (cyclic synchronous torque) clear; cyclic synchronous torque is what the loop runs",
+                self.node_id,
+            )
+
+    def _read_identity(self) -> None:
+        """0x1018 (vendor, product, revision) and 0x100A (software version), where the EDS has them."""
+        for sub, key in ((1, "vendor"), (2, "product"), (3, "revision")):
+            if self._has(0x1018, sub):
+                self.identity[key] = self._read(0x1018, sub)
+        if self._has(0x100A):
+            self.identity["software"] = self._read(0x100A)
+
+    def _configure_torque_scaling(self) -> float:
+        """The torque (N·m) at 1000 ‰ of this drive, written or read as ``self.torque`` says."""
+        t = self.torque
+        if t.reference == "explicit":
+            return t.rated_torque_nm  # type: ignore[return-value]  # checked by TorqueScaling
+        if t.reference == "rated_torque":
+            if t.rated_torque_nm is not None:
+                self._write(0x6076, 0, rated_torque_to_wire(t.rated_torque_nm))
+                return t.rated_torque_nm
+            rated = rated_torque_from_wire(self._read(0x6076))
+            what = "motor rated torque 0x6076:00"
+        else:
+            index, sub = rated_current_object(self.node.object_dictionary)
+            amps = milliamps_to_amps(self._read(index, sub))
+            rated = torque_per_thousand_from_current(amps, t.torque_constant_nm_per_a)  # type: ignore[arg-type]
+            what = f"motor rated current 0x{index:04X}:{sub:02X} ({amps:g} A)"
+        if not rated > 0:
+            raise DriveConfigError(
+                f"{self._who}: {what} gives a torque of {rated:g} N·m at 1000 per mille; expected > 0 "
+                f"(torque_reference {t.reference}): set the motor data in the drive",
+                self.node_id,
+            )
+        return rated
+
+    def request_cst(self) -> None:
+        """Select cyclic synchronous torque (0x6060 = 10) and wait for 0x6061 to confirm it.
+
+        Idempotent: a drive whose 0x6061 already displays CST gets no write (CiA 402: 0x6060 is a
+        request, 0x6061 the mode in effect; re-requesting the mode in effect changes nothing)."""
+        if self._read(0x6061) == MODE_CYCLIC_SYNC_TORQUE:
+            return
         self._write(0x6060, 0, MODE_CYCLIC_SYNC_TORQUE)
         deadline = time.monotonic() + self.cfg.state_timeout_s
         while (mode := self._read(0x6061)) != MODE_CYCLIC_SYNC_TORQUE:
@@ -181,6 +291,8 @@ class Cia402Drive:
         for direction in ("rx", "tx"):
             for number in range(1, 5):
                 comm = (0x1400 if direction == "rx" else 0x1800) + number - 1
+                if not self._has(comm, 1):
+                    continue  # the drive has fewer PDOs; a configured one is required by the EDS plan
                 # CiA 301: a PDO's mapping and CAN-ID change only while it does not exist.
                 current = self._read(comm, 1)
                 if not current & PDO_INVALID:
@@ -210,9 +322,11 @@ class Cia402Drive:
                     "0x180x:03 (0..6553.5 ms)",
                     self.node_id,
                 )
-            self._write(comm, 3, inhibit)
-            self._write(comm, 5, p.event_timer_ms)
-        elif p.event_timer_ms:
+            if self._has(comm, 3):
+                self._write(comm, 3, inhibit)
+            if self._has(comm, 5):
+                self._write(comm, 5, p.event_timer_ms)
+        elif p.event_timer_ms and self._has(comm, 5):
             self._write(comm, 5, p.event_timer_ms)  # RPDO deadline monitoring
         # TPDOs: no RTR (bit 30); the stack never requests PDOs remotely.
         self._write(comm, 1, cob_id | (PDO_NO_RTR if tx else 0))
@@ -265,8 +379,42 @@ class Cia402Drive:
         """NMT stop: PDOs and SDO cease (only NMT and the heartbeat remain)."""
         self.node.nmt.state = "STOPPED"
 
+    def await_boot(self) -> str:
+        """Wait until the drive is up; returns how that was seen.
+
+        Up is: a boot-up message or heartbeat heard since this client was created, else an answer
+        to an SDO read of 0x1000 (a drive that booted before the master listened says nothing
+        more), else a boot-up within ``boot_timeout_s``. If none comes, one NMT reset node and
+        another ``boot_timeout_s`` for its boot-up; then :class:`DriveTimeoutError`, never a hang.
+        """
+        with self._hb_cond:
+            if self._hb_state is not None:
+                return "boot-up" if self._boot_ups else "heartbeat"
+        with contextlib.suppress(DriveTimeoutError):
+            self._read(0x1000)
+            return "answers SDO"
+        timeout = self.cfg.boot_timeout_s
+        if self._wait_heard(timeout):
+            return "boot-up"
+        log.warning("%s: no boot-up within %g s; sending NMT reset node", self._who, timeout)
+        self.node.nmt.send_command(0x81)  # CiA 301 NMT "reset node"
+        if self._wait_heard(timeout):
+            return "boot-up after NMT reset node"
+        raise DriveTimeoutError(
+            f"{self._who}: no boot-up within {timeout} s, nor within {timeout} s of an NMT reset node; "
+            "is it powered, on this bus, at this node id and bit rate?",
+            self.node_id,
+        )
+
+    def _wait_heard(self, timeout: float) -> bool:
+        with self._hb_cond:
+            self._hb_state = None
+            return self._hb_cond.wait_for(lambda: self._hb_state is not None, timeout)
+
     def _on_heartbeat(self, state: int) -> None:
         with self._hb_cond:
+            if state == _NMT_BOOT_UP:
+                self._boot_ups += 1
             self._hb_state = state
             self._hb_cond.notify_all()
 
@@ -286,14 +434,20 @@ class Cia402Drive:
         return self._read(0x603F)
 
     def enable(self, timeout: float | None = None) -> None:
-        """Walk the power state machine to OPERATION ENABLED (faults are reset on the way).
+        """Zero the target torque, then walk the power state machine to OPERATION ENABLED.
 
-        Each transition waits ``state_timeout_s``; the whole walk at most ``timeout`` (default
-        six transitions' worth).
+        0x6071 = 0 by confirmed SDO first: a drive keeps its last target torque and would apply it
+        in CST from OPERATION ENABLED until the first cyclic RPDO. A drive in FAULT gets one fault
+        reset; if it stays in FAULT, :class:`DriveFaultError` with its error code (0x603F) and
+        last EMCY. A drive that stays in SWITCH ON DISABLED (enable / STO input off) ends in a
+        :class:`DriveTimeoutError` saying so. Each transition waits ``state_timeout_s``; the whole
+        walk at most ``timeout`` (default six transitions' worth).
         """
+        self._write(0x6071, 0, 0)
         budget = timeout if timeout is not None else 6 * self.cfg.state_timeout_s
         deadline = time.monotonic() + budget
         target = DriveState.OPERATION_ENABLED
+        reset_done = False
         state = self.state
         while state is not target:
             if time.monotonic() > deadline:
@@ -306,12 +460,45 @@ class Cia402Drive:
                 left = state
                 state = self._await(lambda s, left=left: s is not left, f"leaving {left.value}", target)
                 continue
-            cw = PATH_TO_ENABLED[state]
             if state is DriveState.FAULT:
-                self.write_controlword(0)  # fault reset needs a rising edge of bit 7
+                if reset_done:
+                    raise self._fault_error("back in FAULT after its one fault reset")
+                reset_done = True
+                state = self._reset_fault_once()
+                continue
+            cw = PATH_TO_ENABLED[state]
             self.write_controlword(cw)
-            expected = next_state(state, cw)
-            state = self._await_state(expected, target, from_state=state)
+            try:
+                state = self._await_state(next_state(state, cw), target, from_state=state)
+            except DriveTimeoutError:
+                if state is DriveState.SWITCH_ON_DISABLED:
+                    raise DriveTimeoutError(
+                        f"{self._who}: stayed in SWITCH ON DISABLED {self.cfg.state_timeout_s} s after "
+                        "the shutdown command (controlword 0x0006), awaited READY TO SWITCH ON: the drive "
+                        "does not let its power stage on; is its enable input or safe torque off (STO) off?",
+                        self.node_id,
+                    ) from None
+                raise
+
+    def _reset_fault_once(self) -> DriveState:
+        """One fault reset (rising edge of controlword bit 7); the state the drive then reports."""
+        self.write_controlword(0)
+        self.write_controlword(Command.FAULT_RESET)
+        try:
+            return self._await(lambda s: s is not DriveState.FAULT, "leaving FAULT after a fault reset", None)
+        except DriveTimeoutError:
+            raise self._fault_error(
+                f"still in FAULT {self.cfg.state_timeout_s} s after a fault reset"
+            ) from None
+
+    def _fault_error(self, what: str) -> DriveFaultError:
+        """A fault message with the drive's error code (0x603F, if it has one) and its last EMCY."""
+        code = self._read(0x603F) if self._has(0x603F) else None
+        with self._emcy_cond:
+            last = self._emcy_log[-1] if self._emcy_log else None
+        err = f"error code 0x603F = 0x{code:04X} ({emcy_text(code)})" if code is not None else "no 0x603F"
+        emcy = f"last EMCY: {last}" if last is not None else "no EMCY received"
+        return DriveFaultError(f"{self._who}: {what}; {err}; {emcy}", self.node_id, code)
 
     def disable(self) -> DriveState:
         """Disable voltage: power stage off, motor free (→ SWITCH ON DISABLED)."""
@@ -376,13 +563,7 @@ class Cia402Drive:
             if done(state):
                 return state
             if fail_on_fault and state in _FAULTY:
-                code = self._read(0x603F)
-                raise DriveFaultError(
-                    f"{self._who}: went to {state.value} (error 0x{code:04X}, {emcy_text(code)}) "
-                    f"while awaiting {awaited}",
-                    self.node_id,
-                    code,
-                )
+                raise self._fault_error(f"went to {state.value} while awaiting {awaited}")
             if time.monotonic() > deadline:
                 goal = f" on the way to {target.value}" if target is not None else ""
                 raise DriveTimeoutError(

@@ -15,6 +15,12 @@ from canopen.nmt import NMT_STATES
 
 HEARTBEAT_BASE = 0x700
 NMT_BOOT_UP = 0
+NMT_OPERATIONAL = 5  # CiA 301 heartbeat state byte; 4 stopped, 127 pre-operational
+
+
+def nmt_state_name(code: int) -> str:
+    """The NMT state a heartbeat byte reports, by canopen's names (e.g. 127 → PRE-OPERATIONAL)."""
+    return NMT_STATES.get(code, f"UNKNOWN STATE {code}")
 
 
 class HeartbeatMonitor:
@@ -96,9 +102,7 @@ class HeartbeatMonitor:
     def state(self, node_id: int) -> str | None:
         """The NMT state of the last heartbeat by name (canopen's names), None if never heard."""
         code = self._state[node_id]
-        if code is None:
-            return None
-        return NMT_STATES.get(code, f"UNKNOWN STATE {code}")
+        return None if code is None else nmt_state_name(code)
 
     def last_seen(self, node_id: int) -> float | None:
         return self._last[node_id]

@@ -10,13 +10,15 @@ Two phases:
   the calling (loop) thread owns the bus; frames are packed and unpacked with pre-built codecs,
   heartbeats and EMCYs are handled inline. No thread hand-off on the 1 kHz path.
 
-:meth:`HMan.shutdown` always leaves the drives without torque: zero torque, then
-quick stop / disable voltage, then NMT pre-operational; it is idempotent and runs on ``__exit__``.
+:meth:`HMan.shutdown` always leaves the drives without torque: zero torque (the zero RPDO and a SYNC
+that applies it, or 0x6071 = 0 by SDO outside the cyclic phase), then quick stop / disable voltage,
+then NMT pre-operational; it is idempotent and runs on ``__exit__``.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,7 +33,7 @@ from .cia402 import DriveState, decode_state
 from .codecs.netft import Wrench
 from .codecs.pdo import PdoCodec
 from .codecs.scaling import increments_to_rad, permille_to_torque, torque_to_permille
-from .config import HManConfig, load_config, resolve
+from .config import DriveNodeConfig, HManConfig, load_config, resolve
 from .kinematics import HManKinematics
 from .netft import NetFtClient
 from .transport import master_receive_ids, open_bus
@@ -58,6 +60,9 @@ class RobotState:
     drives_fresh: bool  # both drives' cyclic TPDOs arrived this cycle
     force_fresh: bool  # the force sample of this cycle arrived
     receive_time: float  # perf_counter when the last awaited frame arrived
+    # NMT state byte of each drive's last heartbeat (5 OPERATIONAL, 127 PRE-OPERATIONAL, 4 STOPPED,
+    # 0 boot-up), None before the first one: the supervisor stops a trial when a drive leaves 5.
+    nmt_state: tuple[int | None, int | None] = (None, None)
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,10 +168,17 @@ class HMan:
         for i in self.netft.expected:
             self._dispatch[i] = (_K_FT, 0, None)
         self._controlword = [int(Cw.DISABLE_VOLTAGE)] * len(self.node_ids)
-        rated = cfg.drives.rated_torque_nm
-        self._rated = rated
+        # N·m at 1000 ‰ per drive; known from the config unless the drive must be read
+        # (torque_reference rated_current, or rated_torque without rated_torque_nm): set in setup().
+        self._rated = [self._configured_rated(n) for n in cfg.drives.nodes]
         self._max_pm = cfg.drives.max_torque_permille
         self._inc = cfg.drives.encoder_increments_per_rev
+
+    def _configured_rated(self, node: DriveNodeConfig) -> float:
+        t = self.cfg.drives.torque_for(node)
+        if t.reference != "rated_current" and t.rated_torque_nm is not None:
+            return t.rated_torque_nm
+        return math.nan  # not known before the drive is read: a command before setup() fails loudly
 
     # ------------------------------------------------------------------ set-up phase
     def setup(self, enable: bool = True, bias: bool = True, zero: bool = True) -> None:
@@ -184,7 +196,10 @@ class HMan:
         ]
         self.heartbeat = HeartbeatMonitor(self.node_ids, cfg.drives.heartbeat_timeout_s)
         for drive in self.drives:
+            drive.await_boot()
+        for drive in self.drives:
             drive.configure()
+        self._rated = [drive.rated_torque_nm for drive in self.drives]
         for drive in self.drives:
             drive.start()
         if enable:
@@ -413,16 +428,23 @@ class HMan:
             wrench=w,
             q=(q1, q2),
             torque=(
-                permille_to_torque(v1["torque_actual"], self._rated),
-                permille_to_torque(v2["torque_actual"], self._rated),
+                permille_to_torque(v1["torque_actual"], self._rated[0]),
+                permille_to_torque(v2["torque_actual"], self._rated[1]),
             ),
             statusword=(v1["statusword"], v2["statusword"]),
             drives_fresh=drives_fresh,
             force_fresh=force_fresh,
             receive_time=t_last,
+            nmt_state=self._nmt_states(),
         )
         self.cycle += 1
         return st
+
+    def _nmt_states(self) -> tuple[int | None, int | None]:
+        hb = getattr(self, "heartbeat", None)
+        if hb is None:
+            return (None, None)
+        return (hb.state_code(self.node_ids[0]), hb.state_code(self.node_ids[1]))
 
     def write(self, cmd: Command) -> Command:
         """Send this cycle's RPDOs; returns the command actually applied after the drives'
@@ -430,8 +452,8 @@ class HMan:
         t1, t2 = self.kin.forces_to_torques(cmd.u_normal, cmd.u_tangential)
         lim = self._max_pm
         pm = []
-        for t in (t1, t2):
-            p = torque_to_permille(t, self._rated)
+        for t, rated in zip((t1, t2), self._rated, strict=True):
+            p = torque_to_permille(t, rated)
             pm.append(lim if p > lim else -lim if p < -lim else p)
         for msg, codec, d in self._rpdo_sync:
             vals = {"target_torque": pm[d], "controlword": self._controlword[d]}
@@ -441,7 +463,7 @@ class HMan:
                 self.frame_hook(time.time(), msg.arbitration_id, bytes(msg.data), False)
         self.stats.frames_tx += len(self._rpdo_sync)
         un, ut = self.kin.torques_to_forces(
-            permille_to_torque(pm[0], self._rated), permille_to_torque(pm[1], self._rated)
+            permille_to_torque(pm[0], self._rated[0]), permille_to_torque(pm[1], self._rated[1])
         )
         return Command(un, ut)
 
@@ -503,6 +525,9 @@ class HMan:
         steps = []
         if self._cyclic:
             steps.append(("zero torque", lambda: self.write(Command())))
+            # A synchronous RPDO acts at the next SYNC (CiA 301): without this one the drives
+            # would disable with the last cycle's torque still applied.
+            steps.append(("SYNC applying zero torque", lambda: self.bus.send(self._sync_msg)))
             for d in range(len(self.node_ids)):
                 steps.append(
                     (
@@ -521,6 +546,8 @@ class HMan:
             # Set-up failed part-way through enabling (e.g. one drive faulted): the others may be
             # OPERATION ENABLED. The notifier still runs, so confirmed SDO writes work.
             for d, drive in enumerate(self.drives):
+                zero = lambda drive=drive: drive.write(0x6071, 0, 0)  # noqa: E731
+                steps.append((f"zero target torque node {self.node_ids[d]} (SDO)", zero))
                 steps.append((f"quick stop node {self.node_ids[d]} (SDO)", drive.quick_stop))
                 steps.append((f"disable voltage node {self.node_ids[d]} (SDO)", drive.disable))
         for n in self.node_ids:

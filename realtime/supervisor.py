@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from hman_driver.cia402 import DriveState, decode_state
 from hman_driver.config.schema import SafetyConfig
+from hman_driver.heartbeat import NMT_OPERATIONAL, nmt_state_name
 from hman_driver.robot import RobotState
 
 
@@ -27,6 +28,11 @@ class Supervisor:
         cfg = self.cfg
         if lost:
             raise SafetyStop(f"heartbeat lost from node(s) {', '.join(map(str, lost))}")
+        for n, nmt in zip(self.node_ids, st.nmt_state, strict=True):
+            if nmt is not None and nmt != NMT_OPERATIONAL:
+                raise SafetyStop(
+                    f"node {n} left NMT OPERATIONAL: its heartbeat reports {nmt_state_name(nmt)} (0x{nmt:02X})"
+                )
         if st.drives_fresh and st.force_fresh:
             self.missed = 0
         else:

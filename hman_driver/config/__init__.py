@@ -31,6 +31,7 @@ from .schema import (
     PlantConfig,
     SafetyConfig,
     ScenarioConfig,
+    TorqueScaling,
 )
 
 
@@ -111,6 +112,7 @@ __all__ = [
     "PlantConfig",
     "SafetyConfig",
     "ScenarioConfig",
+    "TorqueScaling",
     "config_dir",
     "default_config_path",
     "load_config",

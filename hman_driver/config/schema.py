@@ -70,12 +70,45 @@ DEFAULT_PDOS: tuple[PdoConfig, ...] = (
 )
 
 
+TorqueReference = Literal["rated_torque", "rated_current", "explicit"]
+
+
+@dataclass(frozen=True)
+class TorqueScaling:
+    """What a drive's per-mille torques (0x6071, 0x6077, 0x6072) are per mille of.
+
+    * ``rated_torque``: of the motor rated torque 0x6076 (CiA 402, mN·m): written with
+      ``rated_torque_nm``, or read from the drive when that is None;
+    * ``rated_current``: of the motor rated current (read from the drive, mA) times the torque
+      constant ``torque_constant_nm_per_a`` (drives whose 402 torques refer to the current, e.g.
+      the Nanotec C5-E);
+    * ``explicit``: of ``rated_torque_nm``, nothing written or read.
+    """
+
+    reference: TorqueReference = "rated_torque"
+    rated_torque_nm: float | None = 0.2
+    torque_constant_nm_per_a: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.rated_torque_nm is not None and not self.rated_torque_nm > 0:
+            raise ValueError(f"rated_torque_nm > 0, got {self.rated_torque_nm}")
+        if self.reference == "explicit" and self.rated_torque_nm is None:
+            raise ValueError("torque_reference explicit needs rated_torque_nm (N·m at 1000 per mille)")
+        if self.reference == "rated_current" and not (self.torque_constant_nm_per_a or 0) > 0:
+            raise ValueError("torque_reference rated_current needs torque_constant_nm_per_a > 0 (N·m/A)")
+
+
 @dataclass(frozen=True)
 class DriveNodeConfig:
     name: str
     node_id: int
     motor_sign: Literal[1, -1] = 1  # +1 if the drive's positive direction is the model's +q
     eds_file: str | None = None  # this drive's own EDS (relative to the config); None: drives.eds_file
+    # Torque scaling of this drive when it differs from the drives' one (a drive of another
+    # vendor, see its own eds_file); None: the drives-level value.
+    torque_reference: TorqueReference | None = None
+    rated_torque_nm: float | None = None
+    torque_constant_nm_per_a: float | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.node_id <= 127:
@@ -91,7 +124,11 @@ class DrivesConfig:
         DriveNodeConfig("motor1", 1),
         DriveNodeConfig("motor2", 2),
     )
-    rated_torque_nm: float = 0.2  # 0x6076 (the wire carries mN·m); torques travel in ‰ of this
+    # Torques travel in ‰ of a reference (TorqueScaling): rated_torque (0x6076, mN·m on the wire),
+    # rated_current (the drive's rated current × torque_constant_nm_per_a) or explicit.
+    torque_reference: TorqueReference = "rated_torque"
+    rated_torque_nm: float | None = 0.2  # rated_torque: written to 0x6076 (None: read it); explicit: used
+    torque_constant_nm_per_a: float | None = None  # rated_current only
     max_torque_permille: int = 3000  # 0x6072: the drive clips the target torque here
     encoder_increments_per_rev: int = 40_000  # 0x608F:01 / :02 = increments per motor revolution
     heartbeat_producer_ms: int = 20  # written into 0x1017 of each drive
@@ -104,6 +141,7 @@ class DrivesConfig:
     abort_connection: Literal["fault", "disable_voltage", "quick_stop"] = "quick_stop"  # 0x6007
     sdo_timeout_s: float = 0.5
     state_timeout_s: float = 1.0  # per 402 state transition
+    boot_timeout_s: float = 2.0  # wait this long for a drive's boot-up (then once more after NMT reset node)
     pdos: tuple[PdoConfig, ...] = field(default_factory=lambda: DEFAULT_PDOS)
 
     def eds_file_for(self, node: DriveNodeConfig) -> str:
@@ -112,14 +150,34 @@ class DrivesConfig:
         emulated drive both build the node's object dictionary from this one file."""
         return node.eds_file if node.eds_file is not None else self.eds_file
 
+    def torque_for(self, node: DriveNodeConfig) -> TorqueScaling:
+        """The torque scaling of ``node``: its own keys where set, else the drives' ones."""
+
+        def pick(name: str) -> object:
+            own = getattr(node, name)
+            return own if own is not None else getattr(self, name)
+
+        return TorqueScaling(
+            pick("torque_reference"),  # type: ignore[arg-type]
+            pick("rated_torque_nm"),  # type: ignore[arg-type]
+            pick("torque_constant_nm_per_a"),  # type: ignore[arg-type]
+        )
+
     def __post_init__(self) -> None:
         ids = [n.node_id for n in self.nodes]
         if len(set(ids)) != len(ids):
             raise ValueError("distinct node ids")
         if len(self.nodes) != 2:
             raise ValueError("exactly two drives (the HMan has two motors)")
-        if self.rated_torque_nm <= 0 or self.encoder_increments_per_rev <= 0:
-            raise ValueError("positive rated_torque_nm and encoder_increments_per_rev")
+        if self.encoder_increments_per_rev <= 0:
+            raise ValueError("positive encoder_increments_per_rev")
+        for node in self.nodes:
+            try:
+                self.torque_for(node)
+            except ValueError as exc:
+                raise ValueError(f"drive {node.name}: {exc}") from None
+        if self.boot_timeout_s <= 0:
+            raise ValueError("boot_timeout_s > 0")
         if not 1 <= self.master_node_id <= 127 or self.master_node_id in ids:
             raise ValueError(f"master_node_id in 1..127 and not a drive's id {ids}")
         if self.master_heartbeat_ms < 0:
