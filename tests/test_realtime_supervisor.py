@@ -130,3 +130,13 @@ def test_heartbeat_is_checked_first() -> None:
     # Several things wrong at once: the reason names the most fundamental one.
     bad = state(force_normal=100.0, x_normal=1.0, drives_fresh=False)
     assert stop_reason(bad, lost=[1]).startswith("heartbeat lost")
+
+
+@pytest.mark.parametrize(("code", "name"), [(0x7F, "PRE-OPERATIONAL"), (0x04, "STOPPED"), (0x00, "INITIALISING")])
+def test_a_drive_leaving_nmt_operational_stops(code: int, name: str) -> None:
+    # heartbeat state bytes from CiA 301: 0x05 operational, 0x7F pre-operational, 0x04 stopped, 0x00 boot-up
+    Supervisor(CFG, NODES).check(state(nmt_state=(0x05, 0x05)), [])
+    Supervisor(CFG, NODES).check(state(nmt_state=(None, None)), [])  # no heartbeat yet: the timeout's job
+    reason = stop_reason(state(nmt_state=(0x05, code)))
+    assert reason.startswith(f"node 2 left NMT OPERATIONAL: its heartbeat reports {name}")
+    assert f"(0x{code:02X})" in reason
