@@ -203,6 +203,33 @@ class Cia402Drive:
             self._check_encoder()
         self.request_cst()
 
+    def describe(self) -> list[str]:
+        """What :meth:`configure` found and did, for ``hman check``: device type, identity
+        (0x1018), software version (0x100A), EDS, torque scaling, and each skipped object."""
+        ident = self.identity
+        dt = ident.get("device type")
+        parts = [
+            f"device type 0x{dt:08X} (profile {dt & 0xFFFF})" if isinstance(dt, int) else "device type ?"
+        ]
+        ids = [
+            f"{k} 0x{ident[k]:08X}"
+            for k in ("vendor", "product", "revision")
+            if isinstance(ident.get(k), int)
+        ]
+        parts.append(", ".join(ids) if ids else "no identity object 0x1018")
+        parts.append(
+            f"software {ident['software']!r}" if "software" in ident else "no software version 0x100A"
+        )
+        rated = f"{self.rated_torque_nm:g} N·m" if self.rated_torque_nm is not None else "?"
+        lines = [
+            f"{self.name} (node {self.node_id}): " + "; ".join(parts),
+            f"  EDS {self.eds_path.name}; torque at 1000 per mille: {rated} ({self.torque.reference})",
+        ]
+        lines += [f"  skipped {skip}" for skip in self.skipped] or [
+            "  skipped nothing: the EDS has every object used"
+        ]
+        return lines
+
     def _has(self, index: int, subindex: int = 0) -> bool:
         return find(self.node.object_dictionary, index, subindex) is not None
 

@@ -83,8 +83,13 @@ def rated_current_object(od: ObjectDictionary) -> tuple[int, int]:
     return RATED_CURRENT_OBJECT_BY_VENDOR.get(vendor or 0, RATED_CURRENT_OBJECT)
 
 
+def pdo_label(p: PdoConfig) -> str:
+    """CiA 301's name of the PDO: RPDO (received by the drive) or TPDO (transmitted), and its number."""
+    return f"{'R' if p.direction == 'rx' else 'T'}PDO{p.number}"
+
+
 def _pdo_needs(p: PdoConfig) -> list[Need]:
-    label = f"{p.direction.upper()}PDO {p.number} of drives.pdos"
+    label = f"{pdo_label(p)} of drives.pdos"
     comm = (0x1400 if p.direction == "rx" else 0x1800) + p.number - 1
     needs = [
         Need(comm, 1, f"{label} (COB-ID)", writable=True),
@@ -216,7 +221,7 @@ def optional_skips(od: ObjectDictionary, cfg: DrivesConfig) -> tuple[Skipped, ..
         )
     for p in cfg.pdos:
         comm = (0x1400 if p.direction == "rx" else 0x1800) + p.number - 1
-        label = f"{p.direction.upper()}PDO {p.number}"
+        label = pdo_label(p)
         if p.direction == "tx" and p.inhibit_time_ms and not has(od, comm, 3):
             skips.append(
                 Skipped(

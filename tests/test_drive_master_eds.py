@@ -234,7 +234,7 @@ def test_epos4_set_up_writes_only_what_its_eds_has(channel, master, caplog):
             "drive motor1 (node 1): 0x6072:00 max torque: not in the EDS; the software torque"
         )
         assert "0x608F:01 position encoder resolution" in lines[1] and "40000" in lines[1]
-        assert "0x1801:05 TPDO 2 event timer" in lines[2] or "0x1801:05 TXPDO 2 event timer" in lines[2]
+        assert lines[2].startswith("drive motor1 (node 1): 0x1801:05 TPDO2 event timer: not in the EDS; TPDO2 is sent")
         written = {(i, s) for i, s, _ in drive.writes}
         assert not any(i in (0x6072, 0x608F) for i, _ in written) and (0x1801, 5) not in written
         assert drive.wrote(0x6076) == [200]  # 0.2 N·m rated torque in mN·m (CiA 402-2)
@@ -247,6 +247,12 @@ def test_epos4_set_up_writes_only_what_its_eds_has(channel, master, caplog):
             "product": 0x61500000,
             "revision": 0x01700000,
         }
+        assert c.describe() == [
+            "motor1 (node 1): device type 0x00020192 (profile 402); vendor 0x000000FB, product 0x61500000, "
+            "revision 0x01700000; no software version 0x100A",
+            "  EDS maxon_epos4_50-5.eds; torque at 1000 per mille: 0.2 N·m (rated_torque)",
+            *[f"  skipped {line.split(': ', 1)[1]}" for line in lines],
+        ]
         c.enable()
         assert drive.get(0x6041) == 0x0237
         # 0x6071 = 0 before the first controlword of the walk
@@ -267,6 +273,12 @@ def test_nanotec_set_up_scales_torque_by_rated_current(channel, master):
         assert c.rated_torque_nm == pytest.approx(0.1)  # 2000 mA × 0.05 N·m/A
         assert c.identity["device type"] == 0x00060192 and c.identity["software"] == "FIR-v2213-B1031134"
         assert drive.wrote(0x6072) == [3000]
+        assert c.describe() == [
+            "motor1 (node 1): device type 0x00060192 (profile 402); vendor 0x0000026C, product 0x00000011, "
+            "revision 0x08A50000; software 'FIR-v2213-B1031134'",
+            "  EDS nanotec_c5-e-2-09.eds; torque at 1000 per mille: 0.1 N·m (rated_current)",
+            "  skipped nothing: the EDS has every object used",
+        ]
     finally:
         drive.close()
 

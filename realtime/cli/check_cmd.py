@@ -59,6 +59,9 @@ def report(robot: HMan, st, states, fresh: int, cycles: int, t_setup: float, t_c
             f"{node.name:8s} {node.node_id:4d} {states[i].value:20s} 0x{st.statusword[i]:04X}     "
             f"{st.q[i]:10.5f} {st.torque[i]:9.4f}"
         )
+    lines.append("")
+    for drive in robot.drives:  # what configure() read from each drive and what its EDS lacked
+        lines += drive.describe()
     w = st.wrench
     lines.append("")
     if w is None:

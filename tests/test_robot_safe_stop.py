@@ -1,0 +1,74 @@
+"""HMan against the threaded emulator: shutdown sends zero torque and the SYNC that applies it
+before it disables, and a drive leaving NMT OPERATIONAL stops the trial with a reason naming it. Frames are written by hand from
+CiA 301 / 402 (SYNC 0x080 without data, RPDO1 0x200 + node, RPDO2 0x300 + node, NMT 0x000)."""
+
+from __future__ import annotations
+
+import uuid
+
+import can
+import pytest
+from test_integration_inprocess import cycle
+
+from hman_driver.config import load_config
+from hman_driver.robot import Command, HMan
+from realtime.supervisor import SafetyStop, Supervisor
+from sim_backend import Emulator
+from sim_backend.physics import SurfaceParams
+
+CFG = load_config()
+
+
+@pytest.fixture
+def rig():  # type: ignore[no-untyped-def]
+    channel = f"safe-{uuid.uuid4().hex[:8]}"
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    tap = can.Bus(interface="virtual", channel=channel)  # a third end: sees what the master sends
+    emu = Emulator(emu_bus, CFG, SurfaceParams(0.004, 800.0, 5.0, 0.5, 0.5, "test"), seed=3).start()
+    robot = HMan(CFG, interface="virtual", channel=channel)
+    yield robot, emu, tap
+    robot.shutdown()
+    emu.stop()
+    emu_bus.shutdown()
+    tap.shutdown()
+
+
+def drain(bus: can.BusABC) -> list[tuple[int, bytes]]:
+    out = []
+    while (m := bus.recv(timeout=0)) is not None:
+        out.append((m.arbitration_id, bytes(m.data)))
+    return out
+
+
+def test_shutdown_sends_zero_torque_then_sync_then_quick_stop(rig) -> None:  # type: ignore[no-untyped-def]
+    robot, emu, tap = rig
+    robot.setup()
+    for _ in range(20):
+        cycle(robot, Command(1.0, 0.0))
+    assert emu.drives[0].torque_command_nm != 0.0
+    drain(tap)
+    robot.shutdown()
+    frames = [f for f in drain(tap) if f[0] in (0x080, 0x201, 0x202, 0x301, 0x302)]
+    zero1 = frames.index((0x201, b"\x00\x00"))
+    zero2 = frames.index((0x202, b"\x00\x00"))
+    sync = frames.index((0x080, b""), max(zero1, zero2))
+    quick_stop = frames.index((0x301, b"\x02\x00"))  # controlword 0x0002: quick stop
+    assert zero1 < sync < quick_stop and zero2 < sync
+    assert frames.index((0x301, b"\x00\x00")) > quick_stop  # then disable voltage
+
+
+def test_drive_leaving_operational_stops_the_trial_naming_it(rig) -> None:  # type: ignore[no-untyped-def]
+    robot = rig[0]
+    robot.setup()
+    sup = Supervisor(CFG.safety, robot.node_ids)
+    for _ in range(200):  # both drives' heartbeats (every 20 ms) seen in the cyclic phase
+        st = cycle(robot, timeout=0.01)
+        sup.check(st, robot.lost_drives())
+        if st.nmt_state == (5, 5):
+            break
+    assert st.nmt_state == (5, 5)
+    robot.bus.send(can.Message(arbitration_id=0x000, data=b"\x80\x02", is_extended_id=False))  # node 2 → pre-op
+    with pytest.raises(SafetyStop) as stop:
+        for _ in range(200):  # its next heartbeat (every 20 ms) reports 0x7F
+            sup.check(cycle(robot, timeout=0.01), robot.lost_drives())
+    assert str(stop.value) == "node 2 left NMT OPERATIONAL: its heartbeat reports PRE-OPERATIONAL (0x7F)"
