@@ -48,9 +48,20 @@ from .drive_eds import (
     plan_configuration,
     rated_current_object,
 )
+from .drive_errors import DriveConfigError, DriveError, DriveFaultError, DriveTimeoutError
 from .emcy import EMCY_BASE, Emcy, decode_emcy, emcy_text
 
 log = logging.getLogger(__name__)
+
+__all__ = [
+    "Cia402Drive",
+    "ConfiguredPdo",
+    "DriveConfigError",
+    "DriveError",
+    "DriveFaultError",
+    "DriveSdoError",
+    "DriveTimeoutError",
+]
 
 # CiA 301 0x1000: bits 0-15 the device profile number, bits 16-31 additional information
 # (for CiA 402, the device class: 0x0002 servo drive, 0x0006 e.g. the Nanotec C5-E's value).
@@ -58,9 +69,10 @@ DEVICE_PROFILE_402 = 0x0192
 DEVICE_TYPE = 0x00020192  # CiA 402 servo drive: what config/drive.eds declares
 # CiA 301 0x1029:01 "communication error" behaviour: 0 = to PRE-OPERATIONAL (if OPERATIONAL),
 # 1 = no NMT change, 2 = to STOPPED. The master writes 0: on a lost master (heartbeat-consumer
-# timeout) the drive's PDOs stop, so no stale RPDO can act, while SDO stays available to read out
-# what happened; 0x6007 (drives.abort_connection) still stops the motor. The master's heartbeat
-# supervision then sees PRE-OPERATIONAL and stops a trial (a drive that left OPERATIONAL).
+# timeout), bus-off or the like the drive's PDOs stop, so no stale or stray RPDO can act, while SDO
+# stays available to read out what happened (2 would cut SDO too; 1 would keep taking RPDOs);
+# 0x6007 (drives.abort_connection) still stops the motor. The master's heartbeat supervision then
+# sees PRE-OPERATIONAL and stops a trial (a drive that left OPERATIONAL).
 ERROR_BEHAVIOUR_COMMUNICATION = 0
 PDO_INVALID = 1 << 31
 PDO_NO_RTR = 1 << 30
@@ -70,14 +82,6 @@ TRANSMISSION_EVENT = 255  # device-profile event: on change (TPDO), on reception
 _NMT_OPERATIONAL = 5
 _NMT_BOOT_UP = 0
 _FAULTY = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
-
-
-class DriveError(Exception):
-    """A drive did not do what was asked; the message names the drive."""
-
-    def __init__(self, message: str, node_id: int) -> None:
-        super().__init__(message)
-        self.node_id = node_id
 
 
 class DriveSdoError(DriveError):
@@ -93,22 +97,6 @@ class DriveSdoError(DriveError):
             f"({self.abort_text})",
             node_id,
         )
-
-
-class DriveTimeoutError(DriveError, TimeoutError):
-    """Something awaited from the drive did not come in time."""
-
-
-class DriveFaultError(DriveError):
-    """The drive is (or went) in FAULT."""
-
-    def __init__(self, message: str, node_id: int, error_code: int | None) -> None:
-        super().__init__(message, node_id)
-        self.error_code = error_code
-
-
-class DriveConfigError(DriveError):
-    """The drive does not match the configuration (device type, encoder …)."""
 
 
 @dataclass(frozen=True)
@@ -188,9 +176,9 @@ class Cia402Drive:
         self._check_supported_modes()
         self._read_identity()
         self._write(0x1017, 0, self.cfg.heartbeat_producer_ms)
+        if self._has(0x1029, 1):  # also bus-off and an RPDO timeout are communication errors
+            self._write(0x1029, 1, ERROR_BEHAVIOUR_COMMUNICATION)
         if self.cfg.master_heartbeat_ms > 0:
-            if self._has(0x1029, 1):
-                self._write(0x1029, 1, ERROR_BEHAVIOUR_COMMUNICATION)
             # CiA 301 7.5.2.20: bits 16-23 the producer's node id, bits 0-15 the time in ms.
             # The drive watches from the first heartbeat it receives after this write.
             self._write(0x6007, 0, ABORT_CONNECTION_CODES[self.cfg.abort_connection])

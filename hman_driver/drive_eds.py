@@ -204,13 +204,14 @@ def optional_skips(od: ObjectDictionary, cfg: DrivesConfig) -> tuple[Skipped, ..
                 "unchecked against the drive",
             )
         )
-    if cfg.master_heartbeat_ms > 0 and not has(od, 0x1029, 1):
+    if not has(od, 0x1029, 1):
         skips.append(
             Skipped(
                 0x1029,
                 1,
                 "error behaviour (communication error)",
-                "the drive keeps its own NMT reaction to a lost master; its abort connection option 0x6007 still acts",
+                "the drive keeps its own NMT reaction to a communication error (a lost master: its abort "
+                "connection option 0x6007 still acts)",
             )
         )
     if not has(od, 0x603F):

@@ -475,3 +475,17 @@ def test_heartbeat_monitor_reports_the_nmt_state_byte():
     assert hb.state(2) == "PRE-OPERATIONAL"
     hb.feed(0x702, b"\x84", 0.01)  # toggle bit 7 set, state 4 stopped
     assert hb.state(2) == "STOPPED"
+
+
+def test_cli_reports_a_refused_drive_in_one_line(monkeypatch, capsys):
+    import realtime.cli.check_cmd as check_cmd
+    from realtime.cli import main
+
+    message = "drive motor1 (node 1): refused before any enable: 0x6071:00 is not in the EDS; needed for ..."
+
+    def refuse(args):  # what HMan.setup raises for such a drive
+        raise DriveConfigError(message, 1)
+
+    monkeypatch.setattr(check_cmd, "run", refuse)
+    assert main(["check"]) == 1
+    assert capsys.readouterr().err == f"hman check: {message}\n"

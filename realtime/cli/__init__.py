@@ -18,6 +18,7 @@ import sys
 from collections.abc import Sequence
 
 from hman_driver.config import ConfigError
+from hman_driver.drive_errors import DriveError
 
 #: command → (module of this package, its function that adds the command's parser), in the
 #: order of ``hman --help``. ``record_cmd.add_parsers`` adds inspect, replay and recover.
@@ -75,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"hman: config error: {exc}", file=sys.stderr)
         return 2
-    except (ConnectionError, TimeoutError, KeyError, FileNotFoundError) as exc:
+    except (ConnectionError, TimeoutError, KeyError, FileNotFoundError, DriveError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"hman {args.command}: {msg}", file=sys.stderr)
         return 1
