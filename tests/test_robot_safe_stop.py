@@ -72,3 +72,30 @@ def test_drive_leaving_operational_stops_the_trial_naming_it(rig) -> None:  # ty
         for _ in range(200):  # its next heartbeat (every 20 ms) reports 0x7F
             sup.check(cycle(robot, timeout=0.01), robot.lost_drives())
     assert str(stop.value) == "node 2 left NMT OPERATIONAL: its heartbeat reports PRE-OPERATIONAL (0x7F)"
+
+
+def test_each_drive_gets_its_own_torque_scaling() -> None:
+    """Per-node explicit references 0.2 and 0.4 N·m at 1000 ‰: u⊥ = 1 N is τ = (r/2)(1, 1) =
+    (0.0075, 0.0075) N·m (docs/conventions.md, r = 0.015 m), i.e. 37.5 → 38 ‰ and 18.75 → 19 ‰."""
+    import dataclasses
+
+    from hman_driver.config import DriveNodeConfig
+
+    nodes = (
+        DriveNodeConfig("motor1", 1, torque_reference="explicit", rated_torque_nm=0.2),
+        DriveNodeConfig("motor2", 2, torque_reference="explicit", rated_torque_nm=0.4),
+    )
+    cfg = dataclasses.replace(CFG, drives=dataclasses.replace(CFG.drives, nodes=nodes))
+    channel = f"scale-{uuid.uuid4().hex[:8]}"
+    tap = can.Bus(interface="virtual", channel=channel)
+    robot = HMan(cfg, interface="virtual", channel=channel)
+    try:
+        applied = robot.write(Command(1.0, 0.0))
+        frames = dict(drain(tap))
+        assert frames[0x201] == (38).to_bytes(2, "little") and frames[0x202] == (19).to_bytes(2, "little")
+        # what the drives apply after quantisation, back in the finger frame: 38 ‰ of 0.2 and
+        # 19 ‰ of 0.4 are 7.6 and 7.6 mN·m, i.e. u⊥ = 2·0.0076/0.015 = 1.01333 N, u∥ = 0
+        assert applied.u_normal == pytest.approx(1.013333, abs=1e-5) and applied.u_tangential == pytest.approx(0.0)
+    finally:
+        robot.shutdown()
+        tap.shutdown()
