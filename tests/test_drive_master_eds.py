@@ -234,7 +234,9 @@ def test_epos4_set_up_writes_only_what_its_eds_has(channel, master, caplog):
             "drive motor1 (node 1): 0x6072:00 max torque: not in the EDS; the software torque"
         )
         assert "0x608F:01 position encoder resolution" in lines[1] and "40000" in lines[1]
-        assert lines[2].startswith("drive motor1 (node 1): 0x1801:05 TPDO2 event timer: not in the EDS; TPDO2 is sent")
+        assert lines[2].startswith(
+            "drive motor1 (node 1): 0x1801:05 TPDO2 event timer: not in the EDS; TPDO2 is sent"
+        )
         written = {(i, s) for i, s, _ in drive.writes}
         assert not any(i in (0x6072, 0x608F) for i, _ in written) and (0x1801, 5) not in written
         assert drive.wrote(0x6076) == [200]  # 0.2 N·m rated torque in mN·m (CiA 402-2)
@@ -489,3 +491,30 @@ def test_cli_reports_a_refused_drive_in_one_line(monkeypatch, capsys):
     monkeypatch.setattr(check_cmd, "run", refuse)
     assert main(["check"]) == 1
     assert capsys.readouterr().err == f"hman check: {message}\n"
+
+
+def test_torque_scaling_keys_from_yaml(tmp_path):
+    from hman_driver.config import ConfigError, HManConfig
+    from hman_driver.config.loader import load_dataclass
+
+    good = tmp_path / "good.yaml"
+    good.write_text(
+        "drives:\n  nodes:\n    - {name: motor1, node_id: 1}\n"
+        "    - {name: motor2, node_id: 2, eds_file: n.eds, torque_reference: rated_current,"
+        " torque_constant_nm_per_a: 0.05}\n"
+    )
+    drives = load_dataclass(HManConfig, good).drives
+    assert drives.torque_for(drives.nodes[1]).reference == "rated_current"
+    assert drives.torque_for(drives.nodes[0]).reference == "rated_torque"
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("drives:\n  torque_reference: rated_curent\n")
+    with pytest.raises(
+        ConfigError, match=r"typo.yaml: drives.torque_reference: got 'rated_curent', expected one of"
+    ):
+        load_dataclass(HManConfig, typo)
+    no_kt = tmp_path / "no_kt.yaml"
+    no_kt.write_text("drives:\n  torque_reference: rated_current\n")
+    with pytest.raises(
+        ConfigError, match=r"drive motor1: torque_reference rated_current needs torque_constant"
+    ):
+        load_dataclass(HManConfig, no_kt)
