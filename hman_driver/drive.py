@@ -4,9 +4,14 @@ The 1 kHz path is not here: the robot façade sends raw frames with the pre-buil
 :attr:`Cia402Drive.pdos` describes after :meth:`Cia402Drive.configure`. Everything in this
 module blocks (SDO round trips) and runs while the network's notifier is running.
 
+The client's object dictionary is the node's own EDS (``drives.eds_file_for(node)``): the set-up
+writes only what that EDS declares (:mod:`hman_driver.drive_eds` decides, before any SDO, what
+is required, what is skipped and what is used instead).
+
 Errors name the drive (name and node id) and what failed: :class:`DriveSdoError` carries the
 object index:subindex and the abort code with its CiA 301 text, :class:`DriveTimeoutError` says
-what was awaited, :class:`DriveFaultError` the drive's error code (0x603F).
+what was awaited, :class:`DriveFaultError` the drive's error code (0x603F) and last EMCY,
+:class:`DriveConfigError` the object and what it is needed for.
 """
 
 from __future__ import annotations

@@ -83,8 +83,10 @@ def client(master: Master, cfg: DrivesConfig, eds: str) -> Cia402Drive:
 
 # ------------------------------------------------------------------ EDS hygiene
 @pytest.mark.parametrize("eds", ALL_EDS, ids=lambda p: Path(p).name)
-def test_every_eds_imports_and_declares_what_cst_needs(eds):
-    od = canopen.import_od(eds, 1)
+def test_every_eds_imports_and_declares_what_cst_needs(eds, caplog, recwarn):
+    with caplog.at_level(logging.DEBUG, logger="canopen"):
+        od = canopen.import_od(eds, 1)
+    assert [r.getMessage() for r in caplog.records] == [] and len(recwarn) == 0  # imports cleanly
     for index in (0x6040, 0x6060, 0x6071):
         assert od[index].writable, hex(index)
     for index in (0x6071, 0x6064, 0x6041):
