@@ -175,7 +175,7 @@ class Cia402Drive:
         except EdsRefusal as exc:
             raise DriveConfigError(f"{exc} (EDS {self.eds_path.name})", self.node_id) from None
         for skip in self.skipped:
-            log.warning("%s: %s", self._who, skip)
+            log.log(logging.WARNING if skip.warn else logging.INFO, "%s: %s", self._who, skip)
         self.node.nmt.state = "PRE-OPERATIONAL"
         self._check_device_type()
         self._check_supported_modes()

@@ -47,6 +47,7 @@ class Skipped:
     subindex: int
     what: str
     instead: str
+    warn: bool = True  # a lost protection (logged as a warning), not only a lost detail (info)
 
     def __str__(self) -> str:
         return f"0x{self.index:04X}:{self.subindex:02X} {self.what}: not in the EDS; {self.instead}"
@@ -212,13 +213,20 @@ def optional_skips(od: ObjectDictionary, cfg: DrivesConfig) -> tuple[Skipped, ..
                 "error behaviour (communication error)",
                 "the drive keeps its own NMT reaction to a communication error (a lost master: its abort "
                 "connection option 0x6007 still acts)",
+                warn=False,
             )
         )
     if not has(od, 0x603F):
-        skips.append(Skipped(0x603F, 0, "error code", "fault messages name the last EMCY only"))
+        skips.append(Skipped(0x603F, 0, "error code", "fault messages name the last EMCY only", warn=False))
     if not has(od, 0x6502):
         skips.append(
-            Skipped(0x6502, 0, "supported drive modes", "cyclic synchronous torque is checked by 0x6061 only")
+            Skipped(
+                0x6502,
+                0,
+                "supported drive modes",
+                "cyclic synchronous torque is checked by 0x6061 only",
+                warn=False,
+            )
         )
     for p in cfg.pdos:
         comm = (0x1400 if p.direction == "rx" else 0x1800) + p.number - 1

@@ -134,8 +134,8 @@ def test_the_objdictgen_check_finds_a_comment_starting_with_0x():
 def test_own_eds_has_the_optional_objects_the_master_uses():
     od = canopen.import_od(OWN, 1)
     assert od[0x6072].pdo_mappable and od[0x608F][1].default == 40000
-    assert od[0x1029][1].writable and od[0x1029][1].default == 0
     assert isinstance(od[0x100A].default, str)
+    assert 0x1029 not in od  # the stack's own drive does not model the CiA 301 error behaviour
 
 
 # ------------------------------------------------------------------ what configure() plans
@@ -149,8 +149,8 @@ def test_epos4_skips_torque_limit_encoder_and_tpdo_event_timer():
     assert plan(EPOS4, DrivesConfig()) == [(0x6072, 0), (0x608F, 1), (0x1801, 5)]
 
 
-def test_own_eds_skips_nothing():
-    assert plan(OWN, DrivesConfig()) == []
+def test_own_eds_skips_only_the_error_behaviour():
+    assert plan(OWN, DrivesConfig()) == [(0x1029, 1)]
 
 
 def test_nanotec_needs_rated_current_scaling():
@@ -420,11 +420,14 @@ def test_mode_request_is_idempotent(master, emu):
     assert calls == [10] and drive.mode_display == 10
 
 
-def test_error_behaviour_written_when_the_eds_has_it(master, emu):
-    emu.drives[0].node.sdo[0x1029][1].raw = 2  # someone left "stopped" there
-    c = client(master, DrivesConfig(), OWN)
-    c.configure()
-    assert c.read(0x1029, 1) == 0
+def test_error_behaviour_written_when_the_eds_has_it(channel, master):
+    drive = vendor(channel, NANOTEC, {**NANOTEC_VALUES, (0x1029, 1): 2})  # someone left "stopped" there
+    try:
+        cfg = DrivesConfig(torque_reference="rated_current", torque_constant_nm_per_a=0.05)
+        client(master, cfg, NANOTEC).configure()
+        assert drive.wrote(0x1029, 1) == [0] and drive.get(0x1029, 1) == 0  # CiA 301: 0 = pre-operational
+    finally:
+        drive.close()
 
 
 def test_fault_reset_once_then_enabled(master, emu):
