@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import re
+import threading
 import uuid
 from pathlib import Path
 
@@ -336,15 +337,24 @@ class BootsOnReset(can.Listener):
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.node_id, self.boots = node_id, boots
         self.nmt: list[bytes] = []
+        self._cond = threading.Condition()
         self.notifier = can.Notifier(self.bus, [self], 0.02)
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.arbitration_id == 0x000:
-            self.nmt.append(bytes(msg.data))
+            with self._cond:
+                self.nmt.append(bytes(msg.data))
+                self._cond.notify_all()
             if self.boots and bytes(msg.data) == bytes([0x81, self.node_id]):
                 self.bus.send(
                     can.Message(arbitration_id=0x700 + self.node_id, data=b"\x00", is_extended_id=False)
                 )
+
+    def nmt_commands(self, n: int, timeout: float = 3.0) -> list[bytes]:
+        """The NMT commands received, once there are ``n`` (or ``timeout`` passed)."""
+        with self._cond:
+            self._cond.wait_for(lambda: len(self.nmt) >= n, timeout)
+            return list(self.nmt)
 
     def close(self) -> None:
         self.notifier.stop(1.0)
@@ -364,7 +374,7 @@ def test_boot_wait_retries_once_with_nmt_reset_node(channel, master, boots):
                 DriveTimeoutError, match=r"node 9\): no boot-up within 0.2 s, nor .* NMT reset node"
             ):
                 c.await_boot()
-        assert node.nmt == [bytes([0x81, 9])]  # CiA 301 NMT: command 0x81 reset node, node id
+        assert node.nmt_commands(1) == [bytes([0x81, 9])]  # CiA 301 NMT: command 0x81 reset node, node id
     finally:
         node.close()
 

@@ -4,6 +4,7 @@ CiA 301 / 402 (SYNC 0x080 without data, RPDO1 0x200 + node, RPDO2 0x300 + node, 
 
 from __future__ import annotations
 
+import time
 import uuid
 
 import can
@@ -61,15 +62,16 @@ def test_drive_leaving_operational_stops_the_trial_naming_it(rig) -> None:  # ty
     robot = rig[0]
     robot.setup()
     sup = Supervisor(CFG.safety, robot.node_ids)
-    for _ in range(200):  # both drives' heartbeats (every 20 ms) seen in the cyclic phase
-        st = cycle(robot, timeout=0.01)
+    deadline = time.monotonic() + 5.0  # bounds a broken run only; heartbeats come every 20 ms
+    st = cycle(robot, timeout=0.01)
+    while st.nmt_state != (5, 5) and time.monotonic() < deadline:  # both heartbeats seen
         sup.check(st, robot.lost_drives())
-        if st.nmt_state == (5, 5):
-            break
+        st = cycle(robot, timeout=0.01)
     assert st.nmt_state == (5, 5)
     robot.bus.send(can.Message(arbitration_id=0x000, data=b"\x80\x02", is_extended_id=False))  # node 2 → pre-op
+    deadline = time.monotonic() + 5.0
     with pytest.raises(SafetyStop) as stop:
-        for _ in range(200):  # its next heartbeat (every 20 ms) reports 0x7F
+        while time.monotonic() < deadline:  # its next heartbeat (every 20 ms) reports 0x7F
             sup.check(cycle(robot, timeout=0.01), robot.lost_drives())
     assert str(stop.value) == "node 2 left NMT OPERATIONAL: its heartbeat reports PRE-OPERATIONAL (0x7F)"
 
