@@ -33,6 +33,8 @@ class Supervisor:
                 raise SafetyStop(
                     f"node {n} left NMT OPERATIONAL: its heartbeat reports {nmt_state_name(nmt)} (0x{nmt:02X})"
                 )
+        if st.sensor_fault:  # a critical status bit or a saturated gauge: the wrench is not valid
+            raise SafetyStop(f"force sensor fault: {st.sensor_fault}")
         if st.drives_fresh and st.force_fresh:
             self.missed = 0
         else:

@@ -140,3 +140,8 @@ def test_a_drive_leaving_nmt_operational_stops(code: int, name: str) -> None:
     reason = stop_reason(state(nmt_state=(0x05, code)))
     assert reason.startswith(f"node 2 left NMT OPERATIONAL: its heartbeat reports {name}")
     assert f"(0x{code:02X})" in reason
+
+
+def test_sensor_fault_stops_naming_it() -> None:
+    reason = stop_reason(state(sensor_fault="critical status eeprom_failure (status word 0x8080)"))
+    assert reason == "force sensor fault: critical status eeprom_failure (status word 0x8080)"
