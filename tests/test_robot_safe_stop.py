@@ -1,0 +1,103 @@
+"""HMan against the threaded emulator: shutdown sends zero torque and the SYNC that applies it
+before it disables, and a drive leaving NMT OPERATIONAL stops the trial with a reason naming it. Frames are written by hand from
+CiA 301 / 402 (SYNC 0x080 without data, RPDO1 0x200 + node, RPDO2 0x300 + node, NMT 0x000)."""
+
+from __future__ import annotations
+
+import time
+import uuid
+
+import can
+import pytest
+from test_integration_inprocess import cycle
+
+from hman_driver.config import load_config
+from hman_driver.robot import Command, HMan
+from realtime.supervisor import SafetyStop, Supervisor
+from sim_backend import Emulator
+from sim_backend.physics import SurfaceParams
+
+CFG = load_config()
+
+
+@pytest.fixture
+def rig():  # type: ignore[no-untyped-def]
+    channel = f"safe-{uuid.uuid4().hex[:8]}"
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    tap = can.Bus(interface="virtual", channel=channel)  # a third end: sees what the master sends
+    emu = Emulator(emu_bus, CFG, SurfaceParams(0.004, 800.0, 5.0, 0.5, 0.5, "test"), seed=3).start()
+    robot = HMan(CFG, interface="virtual", channel=channel)
+    yield robot, emu, tap
+    robot.shutdown()
+    emu.stop()
+    emu_bus.shutdown()
+    tap.shutdown()
+
+
+def drain(bus: can.BusABC) -> list[tuple[int, bytes]]:
+    out = []
+    while (m := bus.recv(timeout=0)) is not None:
+        out.append((m.arbitration_id, bytes(m.data)))
+    return out
+
+
+def test_shutdown_sends_zero_torque_then_sync_then_quick_stop(rig) -> None:  # type: ignore[no-untyped-def]
+    robot, emu, tap = rig
+    robot.setup()
+    for _ in range(20):
+        cycle(robot, Command(1.0, 0.0))
+    assert emu.drives[0].torque_command_nm != 0.0
+    drain(tap)
+    robot.shutdown()
+    frames = [f for f in drain(tap) if f[0] in (0x080, 0x201, 0x202, 0x301, 0x302)]
+    zero1 = frames.index((0x201, b"\x00\x00"))
+    zero2 = frames.index((0x202, b"\x00\x00"))
+    sync = frames.index((0x080, b""), max(zero1, zero2))
+    quick_stop = frames.index((0x301, b"\x02\x00"))  # controlword 0x0002: quick stop
+    assert zero1 < sync < quick_stop and zero2 < sync
+    assert frames.index((0x301, b"\x00\x00")) > quick_stop  # then disable voltage
+
+
+def test_drive_leaving_operational_stops_the_trial_naming_it(rig) -> None:  # type: ignore[no-untyped-def]
+    robot = rig[0]
+    robot.setup()
+    sup = Supervisor(CFG.safety, robot.node_ids)
+    deadline = time.monotonic() + 5.0  # bounds a broken run only; heartbeats come every 20 ms
+    st = cycle(robot, timeout=0.01)
+    while st.nmt_state != (5, 5) and time.monotonic() < deadline:  # both heartbeats seen
+        sup.check(st, robot.lost_drives())
+        st = cycle(robot, timeout=0.01)
+    assert st.nmt_state == (5, 5)
+    robot.bus.send(can.Message(arbitration_id=0x000, data=b"\x80\x02", is_extended_id=False))  # node 2 → pre-op
+    deadline = time.monotonic() + 5.0
+    with pytest.raises(SafetyStop) as stop:
+        while time.monotonic() < deadline:  # its next heartbeat (every 20 ms) reports 0x7F
+            sup.check(cycle(robot, timeout=0.01), robot.lost_drives())
+    assert str(stop.value) == "node 2 left NMT OPERATIONAL: its heartbeat reports PRE-OPERATIONAL (0x7F)"
+
+
+def test_each_drive_gets_its_own_torque_scaling() -> None:
+    """Per-node explicit references 0.2 and 0.4 N·m at 1000 ‰: u⊥ = 1 N is τ = (r/2)(1, 1) =
+    (0.0075, 0.0075) N·m (docs/conventions.md, r = 0.015 m), i.e. 37.5 → 38 ‰ and 18.75 → 19 ‰."""
+    import dataclasses
+
+    from hman_driver.config import DriveNodeConfig
+
+    nodes = (
+        DriveNodeConfig("motor1", 1, torque_reference="explicit", rated_torque_nm=0.2),
+        DriveNodeConfig("motor2", 2, torque_reference="explicit", rated_torque_nm=0.4),
+    )
+    cfg = dataclasses.replace(CFG, drives=dataclasses.replace(CFG.drives, nodes=nodes))
+    channel = f"scale-{uuid.uuid4().hex[:8]}"
+    tap = can.Bus(interface="virtual", channel=channel)
+    robot = HMan(cfg, interface="virtual", channel=channel)
+    try:
+        applied = robot.write(Command(1.0, 0.0))
+        frames = dict(drain(tap))
+        assert frames[0x201] == (38).to_bytes(2, "little") and frames[0x202] == (19).to_bytes(2, "little")
+        # what the drives apply after quantisation, back in the finger frame: 38 ‰ of 0.2 and
+        # 19 ‰ of 0.4 are 7.6 and 7.6 mN·m, i.e. u⊥ = 2·0.0076/0.015 = 1.01333 N, u∥ = 0
+        assert applied.u_normal == pytest.approx(1.013333, abs=1e-5) and applied.u_tangential == pytest.approx(0.0)
+    finally:
+        robot.shutdown()
+        tap.shutdown()
