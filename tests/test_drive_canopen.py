@@ -616,13 +616,13 @@ def test_quick_stop_option_code(lockstep, option, after):
     assert d.state is (S.OPERATION_ENABLED if option == 6 else S.SWITCH_ON_DISABLED)
 
 
-def test_invalid_eds_is_reported(channel, tmp_path):
-    text = Path(EDS).read_text().replace("[6077]", "[6177]")
+def test_eds_without_what_the_physics_needs_is_refused(channel, tmp_path):
+    text = Path(EDS).read_text().replace("[6071]", "[6171]")  # no target torque
     eds = tmp_path / "broken.eds"
     eds.write_text(text)
     bus = can.Bus(interface="virtual", channel=channel)
     try:
-        with pytest.raises(ValueError, match="0x6077"):
+        with pytest.raises(ValueError, match=r"EDS .*broken\.eds lacks object 0x6071, the target torque"):
             EmulatedDrive(canopen.Network(bus), DriveNodeConfig("m1", 1), DrivesConfig(), eds)
     finally:
         bus.shutdown()

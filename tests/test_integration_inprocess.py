@@ -338,8 +338,7 @@ def test_inline_bus_sends_the_master_heartbeat_from_the_callers_thread() -> None
         robot.setup(bias=False, zero=False)
         assert len(bus._periodic) == 1 and bus._periodic[0].period == CFG.drives.master_heartbeat_ms * 1e-3
         for dr in emu.drives:  # a long idle spell, then the loop comes back
-            dr._consumer_last -= 10.0
-            dr._last_poll -= 10.0
+            dr._consumer.age(10.0)
         assert cycle(robot).drives_fresh
         assert all(dr.state is DriveState.OPERATION_ENABLED and dr.consumer_timeouts == 0 for dr in emu.drives)
     assert bus._periodic == []  # shutdown stopped it
