@@ -279,6 +279,7 @@ class EmulatedDrive:
             value_key(0x1029, 1): self._on_error_behaviour,
             **{value_key(0x1016, s): self._consumer_setter(s) for s in range(1, 128)},
             **dict.fromkeys(_DERIVED, self._read_only),
+            **dict.fromkeys(self._rated_currents, self._on_rated_current),
         }
         self._pdo_setters: dict[int, Callable[[int], None]] = {
             0x6040: self._on_controlword,
@@ -636,6 +637,12 @@ class EmulatedDrive:
         if value == 0:
             raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
         self._v[0x6076] = value
+
+    def _on_rated_current(self, ma: int) -> None:
+        if ma == 0:
+            raise SdoAbortedError(ABORT_VALUE_TOO_LOW)
+        for key in self._rated_currents:  # one quantity, however many objects show it
+            self._v[key] = ma
 
     def _on_quick_stop_option(self, value: int) -> None:
         if not 0 <= value <= 8:
