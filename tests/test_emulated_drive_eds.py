@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 import time
 import uuid
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -22,7 +23,8 @@ import pytest
 from canopen.sdo import SdoAbortedError
 
 from hman_driver.cia402 import DriveState
-from hman_driver.config import DriveNodeConfig, DrivesConfig, resolve
+from hman_driver.config import DriveNodeConfig, DrivesConfig, load_config, resolve
+from sim_backend import inline_emulator
 from sim_backend.nodes import EmulatedDrive
 
 S = DriveState
@@ -380,3 +382,50 @@ def test_leaving_operational_mid_run(bench):
     assert b.request(upload(0x1000, 0)) is None  # STOPPED: no SDO
     with pytest.raises(ValueError, match="'OPERATIONAL'"):
         b.drive.leave_operational("OPERATIONAL")
+
+
+def test_fault_option_then_stopped_sends_the_emcy_first(bench):
+    b = bench(NANOTEC)
+    b.sdo[0x1029][1].raw = 2  # stopped
+    b.sdo[0x6007].raw = 1  # fault signal
+    b.enable()
+    watch_master(b, 20.0)
+    b.frames()
+    silence(b, 20.0, 0.14)
+    assert b.drive.nmt_state == "STOPPED"
+    assert b.drive.state in (S.FAULT_REACTION_ACTIVE, S.FAULT) and b.drive.error_code == 0x8130
+    # EMCY 0x8130, error register 0x11 (generic + communication), lost node 0x7F.
+    assert [bytes(m.data) for m in b.frames() if m.arbitration_id == 0x081] == [bytes.fromhex("3081117f00000000")]
+
+
+def test_a_node_watched_twice_is_refused(bench):
+    b = bench(EPOS4)  # 0x1016:01 and :02
+    b.sdo[0x1016][1].raw = 0x007F0064
+    # Expedited download 0x1016:02 = 0x007F00C8 (node 0x7F again) → 0x06040043 (CiA 301 7.5.2.32).
+    assert b.request(bytes.fromhex("23161002c8007f00")) == bytes.fromhex("8016100243000406")
+    assert b.request(bytes.fromhex("23161002c8007e00")) == bytes.fromhex("6016100200000000")
+
+
+def test_late_boot_set_before_the_emulator_boots(bench):
+    b = bench(OURS, boot=False)
+    b.drive.boot_delay_s = 1.0  # what fault injection does between construction and boot
+    b.drive.boot()
+    assert b.frames() == [] and b.drive.nmt_state == "INITIALISING"
+    b.nmt(0x81)  # a reset node brings it up at once
+    assert [(m.arbitration_id, bytes(m.data)) for m in b.frames()] == [(0x701, b"\x00")]
+
+
+def test_the_emulator_plays_a_vendor_eds_per_node():
+    """The whole emulator with node 1 an EPOS4 and node 2 a Nanotec (per-node ``eds_file``)."""
+    cfg = load_config(None)
+    n1, n2 = cfg.drives.nodes
+    nodes = (replace(n1, eds_file=str(EPOS4)), replace(n2, eds_file=str(NANOTEC)))
+    cfg = replace(cfg, drives=replace(cfg.drives, nodes=nodes))
+    bus, emu = inline_emulator(cfg, None, seed=1)
+    try:
+        d1, d2 = emu.drives
+        assert d1.eds_path == str(EPOS4) and d2.eds_path == str(NANOTEC)
+        assert d1.node.sdo[0x1018][1].raw == 0xFB and d2.node.sdo[0x1000].raw == 0x00060192
+        assert d1.nmt_state == d2.nmt_state == "PRE-OPERATIONAL"
+    finally:
+        bus.shutdown()

@@ -203,6 +203,8 @@ class EmulatedDrive:
     off, ``boot_fault`` an error code the drive boots with (FAULT, 0x603F, EMCY),
     ``fault_persists`` a fault that a fault reset does not clear, ``boot_delay_s`` a boot-up that
     comes that late, ``boot_on_reset_only`` a boot-up that comes only after an NMT reset node.
+    All but ``enable_input`` (use :meth:`set_enable_input`) are attributes of the same name that
+    may be set before :meth:`boot` (the emulator constructs its drives with ``boot=False``).
     """
 
     def __init__(
@@ -265,8 +267,8 @@ class EmulatedDrive:
         self.boot_fault = boot_fault
         self.fault_persists = fault_persists
         self.boot_on_reset_only = boot_on_reset_only
+        self.boot_delay_s = boot_delay_s
         self._boot_at: float | None = None
-        self._power_on_pending = True
 
         self._sdo_setters: dict[int, Callable[[int], None]] = {
             0x6040: self._on_controlword,
@@ -291,9 +293,7 @@ class EmulatedDrive:
         network.add_node(self.node)
         self._load_application_defaults()
         self._load_communication_defaults()
-        if boot_delay_s > 0:
-            self._boot_at = time.monotonic() + boot_delay_s  # poll() boots it then
-        elif boot and not boot_on_reset_only:
+        if boot:
             self.boot()
 
     # ------------------------------------------------------------------ construction
@@ -404,9 +404,7 @@ class EmulatedDrive:
         if now is None:
             now = time.monotonic()
         if self._boot_at is not None and now >= self._boot_at:
-            self._boot_at = None
-            if not self.boot_on_reset_only:
-                self.boot()
+            self._boot_up(power_on=True)
         for node in self._consumer.timed_out(now):
             self._consumer_timeout(node)
         if self._nmt != NMT_INITIALISING:
@@ -487,7 +485,19 @@ class EmulatedDrive:
         with self._lock:
             self._set_nmt(_NMT_BY_NAME[state])
 
-    def boot(self, *, power_on: bool = True) -> None:
+    def boot(self) -> None:
+        """Power on: the boot-up now, or ``boot_delay_s`` later (at a :meth:`poll`), or, with
+        ``boot_on_reset_only``, not before an NMT reset node or communication."""
+        with self._lock:
+            self._set_nmt(NMT_INITIALISING)
+            if self.boot_on_reset_only:
+                self._boot_at = None
+            elif self.boot_delay_s > 0:
+                self._boot_at = time.monotonic() + self.boot_delay_s
+            else:
+                self._boot_up(power_on=True)
+
+    def _boot_up(self, *, power_on: bool) -> None:
         """Boot-up message (0x700 + id, 0x00), then PRE-OPERATIONAL. ``power_on`` also runs the
         power state machine's transitions 0 and 1 (to SWITCH ON DISABLED); a drive with a
         ``boot_fault`` goes on to FAULT with its EMCY."""
@@ -512,7 +522,7 @@ class EmulatedDrive:
             if application:
                 self._load_application_defaults()
             self._load_communication_defaults()
-            self.boot(power_on=application or self._state is DriveState.NOT_READY_TO_SWITCH_ON)
+            self._boot_up(power_on=application or self._state is DriveState.NOT_READY_TO_SWITCH_ON)
 
     def close(self) -> None:
         """Take the drive off the network (its SDO server and NMT slave stop listening)."""
