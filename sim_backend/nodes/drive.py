@@ -407,10 +407,9 @@ class EmulatedDrive:
             self._boot_up(power_on=True)
         for node in self._consumer.timed_out(now):
             self._consumer_timeout(node)
-        if self._nmt != NMT_INITIALISING:
-            msg = self._heartbeat.due(now, self._nmt)
-            if msg is not None:
-                self._send_msg(msg)
+        heartbeat = self._heartbeat
+        if heartbeat.period_s and now >= heartbeat.next_due and self._nmt != NMT_INITIALISING:
+            self._send_msg(heartbeat.take(now, self._nmt))
 
     # ------------------------------------------------------------------ plant coupling
     @property

@@ -6,6 +6,8 @@ between frames, so the heartbeat keeps the NMT state it is told at the moment it
 
 from __future__ import annotations
 
+import math
+
 import can
 from canopen.sdo import SdoAbortedError
 
@@ -13,30 +15,31 @@ from .slave import ABORT_INVALID_VALUE, ABORT_PARAM_INCOMPATIBLE
 
 
 class HeartbeatProducer:
-    """0x1017: a heartbeat ``0x700 + node`` carrying the NMT state every ``period_s``."""
+    """0x1017: a heartbeat ``0x700 + node`` carrying the NMT state every ``period_s``.
+
+    The caller checks ``period_s and now >= next_due`` (two attribute reads on the hot path)
+    and then sends :meth:`take`.
+    """
 
     def __init__(self, node_id: int) -> None:
         self.period_s = 0.0
-        self._next: float | None = None
+        self.next_due = -math.inf  # monotonic s; -inf: at the next poll
         self._msg = can.Message(arbitration_id=0x700 + node_id, is_extended_id=False, data=b"\0")
 
     def set_ms(self, ms: int) -> None:
         """New producer time (0: off); the producer restarts with a heartbeat at the next poll."""
         self.period_s = ms * 1e-3
-        self._next = None
+        self.next_due = -math.inf
 
     def restart(self) -> None:
         """First heartbeat at the next poll (after a boot-up)."""
-        self._next = None
+        self.next_due = -math.inf
 
-    def due(self, now: float, nmt_state: int) -> can.Message | None:
-        """The heartbeat to send at ``now``, or None if none is due."""
-        period = self.period_s
-        due = self._next
-        if not period or (due is not None and now < due):
-            return None
+    def take(self, now: float, nmt_state: int) -> can.Message:
+        """The heartbeat due at ``now``; schedules the next one."""
+        due = self.next_due
         # Keep the phase unless we fell a whole period behind (a stalled thread).
-        self._next = now + period if due is None or now - due >= period else due + period
+        self.next_due = now + self.period_s if now - due >= self.period_s else due + self.period_s
         msg = self._msg
         msg.data = bytes((nmt_state,))
         return msg
@@ -60,6 +63,7 @@ class HeartbeatConsumer:
 
     def __init__(self) -> None:
         self._entries: dict[int, _Watch] = {}
+        self._watches: tuple[_Watch, ...] = ()
         #: COB-IDs of the heartbeats watched, for the frame dispatch.
         self.cob_ids: dict[int, tuple[_Watch, ...]] = {}
         self._last_poll: float | None = None
@@ -76,8 +80,9 @@ class HeartbeatConsumer:
             self._entries[sub] = _Watch(node, ms * 1e-3)
         else:
             self._entries.pop(sub, None)
+        self._watches = tuple(self._entries.values())
         by_cob: dict[int, list[_Watch]] = {}
-        for w in self._entries.values():
+        for w in self._watches:
             by_cob.setdefault(0x700 + w.node, []).append(w)
         self.cob_ids = {cob: tuple(ws) for cob, ws in by_cob.items()}
 
@@ -97,11 +102,11 @@ class HeartbeatConsumer:
             if w.last is not None:
                 w.last -= seconds
 
-    def timed_out(self, now: float) -> list[int]:
+    def timed_out(self, now: float) -> tuple[int, ...]:
         """Node ids whose heartbeat has just timed out at ``now`` (each once per silence)."""
         prev, self._last_poll = self._last_poll, now
-        lost = []
-        for w in self._entries.values():
+        lost: tuple[int, ...] = ()
+        for w in self._watches:
             last = w.last
             if last is None or w.tripped:
                 continue
@@ -112,5 +117,5 @@ class HeartbeatConsumer:
                 last = w.last = last + (now - prev)
             if now - last > w.timeout_s:
                 w.tripped = True
-                lost.append(w.node)
+                lost += (w.node,)
         return lost
