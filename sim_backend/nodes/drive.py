@@ -251,8 +251,8 @@ class EmulatedDrive:
         self._t = 0.0  # simulated time of the last SYNC
         self._auto_pending = False  # a drive-side transition (fault reaction, quick stop) is due
         self._limit_key = 0x6072 if has(od, 0x6072) else None
-        self._rated_key, self._rated_to_nm, self._rated_currents = self._torque_reference(
-            rated_current_a, torque_constant_nm_per_a
+        self._rated_key, self._rated_to_nm, self._rated_currents, self._rated_current_ma = (
+            self._torque_reference(rated_current_a, torque_constant_nm_per_a)
         )
         self._fallback = self._identity_fallback(device_type)
         self._heartbeat = HeartbeatProducer(self.node_id)
@@ -270,23 +270,7 @@ class EmulatedDrive:
         self.boot_delay_s = boot_delay_s
         self._boot_at: float | None = None
 
-        self._sdo_setters: dict[int, Callable[[int], None]] = {
-            0x6040: self._on_controlword,
-            0x6060: self._on_mode_sdo,
-            0x6076: self._on_rated_torque,
-            0x605A: self._on_quick_stop_option,
-            0x6007: self._on_abort_option,
-            0x1017: self._set_heartbeat_ms,
-            0x1005: self._on_sync_cob_id,
-            value_key(0x1029, 1): self._on_error_behaviour,
-            **{value_key(0x1016, s): self._consumer_setter(s) for s in range(1, 128)},
-            **dict.fromkeys(_DERIVED, self._read_only),
-            **dict.fromkeys(self._rated_currents, self._on_rated_current),
-        }
-        self._pdo_setters: dict[int, Callable[[int], None]] = {
-            0x6040: self._on_controlword,
-            0x6060: self._on_mode_pdo,
-        }
+        self._sdo_setters, self._pdo_setters = self._setters()
         self._pdo = PdoEngine(od, self._v, self._pdo_setters, self._send_msg, self._pdo_emcy)
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
@@ -306,13 +290,33 @@ class EmulatedDrive:
                     "the emulated drive cannot run without it"
                 )
 
+    def _setters(self) -> tuple[dict[int, Callable[[int], None]], dict[int, Callable[[int], None]]]:
+        """Handlers of the objects whose writes are more than a store, by value key: for SDO
+        (raising SdoAbortedError refuses the write) and for RPDOs (which cannot be refused)."""
+        sdo = {
+            0x6040: self._on_controlword,
+            0x6060: self._on_mode_sdo,
+            0x6076: self._on_rated_torque,
+            0x605A: self._on_quick_stop_option,
+            0x6007: self._on_abort_option,
+            0x1017: self._set_heartbeat_ms,
+            0x1005: self._on_sync_cob_id,
+            value_key(0x1029, 1): self._on_error_behaviour,
+            **{value_key(0x1016, s): self._consumer_setter(s) for s in range(1, 128)},
+            **dict.fromkeys(_DERIVED, self._read_only),
+            **dict.fromkeys(self._rated_currents, self._on_rated_current),
+        }
+        pdo = {0x6040: self._on_controlword, 0x6060: self._on_mode_pdo}
+        return sdo, pdo
+
     def _torque_reference(
         self, rated_current_a: float | None, kt: float | None
-    ) -> tuple[int, float, tuple[int, ...]]:
-        """(value key, factor to N·m, rated-current keys): what a per-mille torque refers to."""
+    ) -> tuple[int, float, tuple[int, ...], int]:
+        """What a per-mille torque refers to: (value key, its factor to N·m, the rated-current
+        keys, the power-on rated current in mA)."""
         od = self.node.object_dictionary
         if has(od, 0x6076):
-            return 0x6076, 1e-3, ()  # mN·m
+            return 0x6076, 1e-3, (), 0  # mN·m
         keys = tuple(value_key(i, s) for i, s in RATED_CURRENT_OBJECTS if has(od, i, s))
         if rated_current_a is None:
             declared = [od_value(od, i, s) for i, s in RATED_CURRENT_OBJECTS if has(od, i, s)]
@@ -326,8 +330,8 @@ class EmulatedDrive:
             rated_current_a = declared[0] * 1e-3
         if kt is None:
             kt = self._cfg.rated_torque_nm / rated_current_a
-        self._rated_current_ma = round(rated_current_a * 1000.0)
-        return (keys[0] if keys else value_key(*RATED_CURRENT_OBJECTS[0])), kt * 1e-3, keys
+        key = keys[0] if keys else value_key(*RATED_CURRENT_OBJECTS[0])
+        return key, kt * 1e-3, keys, round(rated_current_a * 1000.0)
 
     def _identity_fallback(self, device_type: int | None) -> dict[int, int]:
         """Values for identity objects the EDS declares without one: 0x1000 (``device_type``, which
