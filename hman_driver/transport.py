@@ -8,6 +8,8 @@ the stack uses, so foreign traffic never reaches Python on the robot.
 
 from __future__ import annotations
 
+import errno
+import shlex
 from collections.abc import Iterable
 from typing import Any
 
@@ -70,16 +72,44 @@ def open_bus(
     try:
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
-        hint = ""
-        if interface == "socketcan":
-            hint = (
-                f"; is '{kwargs['channel']}' up? (robot: ip link set {kwargs['channel']} up type can "
-                f"bitrate {can_cfg.bitrate_bit_per_s}; tests: modprobe vcan && ip link add dev "
-                f"{kwargs['channel']} type vcan && ip link set up {kwargs['channel']})"
-            )
+        hint = (
+            socketcan_hint(kwargs["channel"], can_cfg.bitrate_bit_per_s, exc)
+            if interface == "socketcan"
+            else ""
+        )
         raise ConnectionError(
             f"cannot open CAN interface {interface!r} channel {kwargs['channel']!r}: {exc}{hint}"
         ) from exc
+
+
+def _errno(exc: BaseException) -> int | None:
+    """The OS error number behind ``exc`` (python-can wraps some OSErrors in CanError)."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        code = getattr(seen, "errno", None) or getattr(seen, "error_code", None)
+        if isinstance(code, int):
+            return code
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
+def socketcan_hint(channel: str, bitrate: int, exc: BaseException) -> str:
+    """What to do about a SocketCAN channel that would not open: no CAN in the kernel at all
+    (EAFNOSUPPORT), or the device missing or down; the ``ip link`` line for a vcan or a real CAN
+    device, with the channel name quoted for the shell."""
+    code = _errno(exc)
+    if code == errno.EAFNOSUPPORT:
+        return (
+            "; this kernel has no SocketCAN (errno 97, EAFNOSUPPORT), so no CAN device can be opened: "
+            "load it with `modprobe can_raw` (as root), or leave out --interface to use the built-in emulator"
+        )
+    q = shlex.quote(channel)
+    if channel.startswith("vcan"):
+        up = f"modprobe vcan && ip link add dev {q} type vcan && ip link set up {q}"
+    else:
+        up = f"ip link set {q} up type can bitrate {bitrate}"
+    what = "does not exist" if code == errno.ENODEV else "may be missing or down"
+    return f"; the device {q} {what}; bring it up with: {up}"
 
 
 def master_receive_ids(cfg: HManConfig) -> list[int]:

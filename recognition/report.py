@@ -92,6 +92,48 @@ def _json_safe(row: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _valid_entry(e: Any) -> bool:
+    """One file's cache entry as :func:`build_table` writes it (size, mtime, then a row or an error)."""
+    if not isinstance(e, dict) or not all(isinstance(e.get(k), int) for k in ("size", "mtime_ns")):
+        return False
+    if "error" in e:
+        return isinstance(e["error"], str)
+    r = e.get("row")
+    return (
+        isinstance(r, dict)
+        and isinstance(r.get("object"), str)
+        and isinstance(r.get("group"), str)
+        and isinstance(r.get("trial"), int)
+        and isinstance(r.get("features"), dict)
+        and all(
+            v is None or (isinstance(v, int | float) and not isinstance(v, bool))
+            for v in r["features"].values()
+        )
+    )
+
+
+def read_cache(path: Path, version: str, warn: Callable[[str], None]) -> dict[str, Any]:
+    """The cached entries of ``path`` for this code ``version``; a file that is not JSON, or JSON
+    of another shape, is ignored with a warning (its recordings are decoded again)."""
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        warn(f"ignoring the feature cache {path}: {exc}")
+        return {}
+    if not isinstance(data, dict) or not isinstance(data.get("files", {}), dict):
+        warn(f"ignoring the feature cache {path}: expected {{'version': …, 'files': {{…}}}}")
+        return {}
+    if data.get("version") != version:
+        return {}
+    files = data.get("files", {})
+    good = {k: e for k, e in files.items() if _valid_entry(e)}
+    if len(good) < len(files):
+        warn(f"ignoring {len(files) - len(good)} malformed entries of the feature cache {path}")
+    return good
+
+
 def build_table(
     folder: str | Path,
     *,
@@ -108,14 +150,7 @@ def build_table(
     paths = dataset.recordings(root)
     version = _code_version()
     cache_path = root / CACHE_NAME
-    cached: dict[str, Any] = {}
-    if cache and cache_path.is_file():
-        try:
-            data = json.loads(cache_path.read_text())
-            if data.get("version") == version:
-                cached = data.get("files", {})
-        except (OSError, ValueError):
-            cached = {}
+    cached = read_cache(cache_path, version, warn) if cache else {}
     entries: dict[str, Any] = {}
     todo: list[Path] = []
     for p in paths:

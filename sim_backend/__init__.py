@@ -10,7 +10,11 @@ def inline_emulator(config=None, object=None, **kwargs):  # type: ignore[no-unty
     """An emulator answering in the caller's thread: returns ``(bus, emulator)``; give ``bus`` to
     :class:`hman_driver.robot.HMan`. See :mod:`sim_backend.inline`."""
     bus = InlineBus()
-    emu = Emulator(bus.emulator_end, config, object, **kwargs)
-    bus.attach(emu)
-    emu.boot()
+    try:
+        emu = Emulator(bus.emulator_end, config, object, **kwargs)
+        bus.attach(emu)
+        emu.boot()
+    except BaseException:  # a bad object or EDS, Ctrl-C: the caller never gets the bus to shut
+        bus.shutdown()
+        raise
     return bus, emu

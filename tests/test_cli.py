@@ -57,9 +57,7 @@ def test_the_emulator_does_not_import_scipy() -> None:
 
 
 def test_unknown_command_exits_2_naming_the_choices(capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as e:
-        main(["nonsense"])
-    assert e.value.code == 2
+    assert main(["nonsense"]) == 2
     err = capsys.readouterr().err
     assert "nonsense" in err and "run" in err and "campaign" in err
 

@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from .bounds import BoundError, check_config
 from .loader import ConfigError, load_dataclass, merge, read_yaml, to_plain
 from .schema import (
     ActionsConfig,
@@ -58,12 +59,27 @@ def load_config(path: str | Path | None = None, overrides: Mapping[str, Any] | N
         raise ConfigError(path, "", data, "a mapping at the top level")
     if overrides:
         data = merge(data, overrides)
-    return load_dataclass(HManConfig, path, data)
+    return checked(load_dataclass(HManConfig, path, data), path)
+
+
+def checked(cfg: HManConfig, path: str | Path | None, prefix: str = "") -> HManConfig:
+    """``cfg`` if its keys agree with each other (:func:`bounds.check_config`), else a
+    :class:`ConfigError` naming ``path`` and the key (``prefix``: where the keys live in it)."""
+    try:
+        check_config(cfg)
+    except BoundError as exc:
+        raise ConfigError(path, prefix + exc.key, exc.value, exc.expected) from None
+    return cfg
+
+
+def default_objects_path() -> Path:
+    """The object library in use: ``objects.yaml`` of :func:`config_dir`."""
+    return config_dir() / "objects.yaml"
 
 
 def load_objects(path: str | Path | None = None) -> ObjectLibrary:
     """Load the object library (default ``config/objects.yaml``)."""
-    path = Path(path) if path is not None else config_dir() / "objects.yaml"
+    path = Path(path) if path is not None else default_objects_path()
     data = read_yaml(path)
     if isinstance(data, dict) and "objects" not in data:
         data = {"objects": data}
@@ -83,7 +99,7 @@ def load_scenario(path: str | Path) -> tuple[ScenarioConfig, HManConfig]:
         cfg = load_dataclass(HManConfig, p, merge(data, scenario.config))
     except ConfigError as exc:  # the offending key lives under the scenario's "config:" block
         raise ConfigError(p, "config." + exc.key, exc.value, exc.expected) from None
-    return scenario, cfg
+    return scenario, checked(cfg, p, "config.")
 
 
 def resolve(cfg_path: str | Path | None, relative: str) -> Path:
@@ -111,8 +127,10 @@ __all__ = [
     "PlantConfig",
     "SafetyConfig",
     "ScenarioConfig",
+    "checked",
     "config_dir",
     "default_config_path",
+    "default_objects_path",
     "load_config",
     "load_objects",
     "load_scenario",

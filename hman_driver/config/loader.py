@@ -10,7 +10,10 @@ conversion needed here is ~150 lines for a closed set of types.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -19,7 +22,17 @@ from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_
 
 import yaml
 
+from .bounds import BoundError, check_bound
+
 T = TypeVar("T")
+
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "<missing>"
+
+
+MISSING = _Missing()
 
 
 class ConfigError(ValueError):
@@ -33,18 +46,16 @@ class ConfigError(ValueError):
         self.key = key or "<root>"
         self.value = value
         self.expected = expected
+        where = f"{self.file}: {key}" if key else self.file  # no key: the file itself
+        if value is MISSING:
+            super().__init__(f"{where}: expected {expected}")
+            return
         shown = repr(value)
         if len(shown) > 80:
             shown = shown[:77] + "..."
-        super().__init__(f"{self.file}: {self.key}: got {shown}, expected {expected}")
-
-
-class _Missing:
-    def __repr__(self) -> str:
-        return "<missing>"
-
-
-MISSING = _Missing()
+        super().__init__(
+            f"{where} = {shown}: expected {expected}" if key else f"{where}: {shown}: expected {expected}"
+        )
 
 
 def _join(path: str, key: str | int) -> str:
@@ -127,15 +138,18 @@ def convert(tp: Any, value: Any, file: str | Path | None, path: str) -> Any:
             return value
         raise ConfigError(file, path, value, _type_name(tp))
     if tp is float:
+        number: float | None = None
         if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
+            number = float(value)
         # PyYAML (YAML 1.1) reads "1e-3" without a dot as a string: accept it as a number.
-        if isinstance(value, str):
-            try:
-                return float(value)
-            except ValueError:
-                pass
-        raise ConfigError(file, path, value, _type_name(tp))
+        elif isinstance(value, str):
+            with contextlib.suppress(ValueError):
+                number = float(value)
+        if number is None:
+            raise ConfigError(file, path, value, _type_name(tp))
+        if not math.isfinite(number):  # .inf, .nan, "nan": no quantity of the stack is infinite
+            raise ConfigError(file, path, value, "a finite number")
+        return number
     if tp is str:
         if isinstance(value, str):
             return value
@@ -161,6 +175,10 @@ def _convert_dataclass(cls: type[T], value: Any, file: str | Path | None, path: 
     for name, field in fields.items():
         if name in value:
             kwargs[name] = convert(hints[name], value[name], file, _join(path, name))
+            try:
+                check_bound(_join(path, name), kwargs[name])
+            except BoundError as exc:
+                raise ConfigError(file, exc.key, exc.value, exc.expected) from None
         elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
             raise ConfigError(file, _join(path, name), MISSING, _type_name(hints[name]) + " (required)")
     try:
@@ -168,7 +186,17 @@ def _convert_dataclass(cls: type[T], value: Any, file: str | Path | None, path: 
     except ConfigError:
         raise
     except ValueError as exc:  # __post_init__ checks of cross-field rules
-        raise ConfigError(file, path, value, str(exc)) from None
+        name = _named_field(str(exc), fields)
+        if name is None:
+            raise ConfigError(file, path, MISSING, str(exc)) from None
+        raise ConfigError(file, _join(path, name), value.get(name, MISSING), str(exc)) from None
+
+
+def _named_field(message: str, fields: Mapping[str, Any]) -> str | None:
+    """The field a constructor's message names first (``"node_id in 1..127"`` → ``node_id``), so
+    the error points at the key rather than the whole block; None if it names none."""
+    found = [(m.start(), name) for name in fields if (m := re.search(rf"\b{re.escape(name)}\b", message))]
+    return min(found)[1] if found else None
 
 
 def read_yaml(path: str | Path) -> Any:
@@ -178,6 +206,10 @@ def read_yaml(path: str | Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(path, "", MISSING, "an existing YAML file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            path, f"byte {exc.start}", MISSING, "a UTF-8 text file (YAML), not a binary one"
+        ) from None
     except OSError as exc:
         raise ConfigError(path, "", MISSING, f"a readable file ({exc.strerror})") from None
     try:

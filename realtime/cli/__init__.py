@@ -17,8 +17,6 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from hman_driver.config import ConfigError
-
 #: command → (module of this package, its function that adds the command's parser), in the
 #: order of ``hman --help``. ``record_cmd.add_parsers`` adds inspect, replay and recover.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -49,7 +47,9 @@ def command_of(argv: Sequence[str]) -> str | None:
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The ``hman`` parser: with ``command``, only that command's sub-parser (and only its
     module imported); without, all of them."""
-    p = argparse.ArgumentParser(prog="hman", description="HMan haptic-exploration stack")
+    from .common import Parser  # one-line option errors, in every sub-parser too
+
+    p = Parser(prog="hman", description="HMan haptic-exploration stack")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     wanted = [COMMANDS[command]] if command in COMMANDS else list(COMMANDS.values())
@@ -64,8 +64,27 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one ``hman`` command; every error the user can cause is one line on stderr and an
+    exit code (2: bad option or config, 1: the bus or the robot, 130: Ctrl-C), never a traceback."""
     argv = sys.argv[1:] if argv is None else argv
-    args = build_parser(command_of(argv)).parse_args(argv)
+    command = command_of(argv)
+    name = f"hman {command}" if command else "hman"
+    try:
+        return _main(argv, name)
+    except KeyboardInterrupt:  # also during the imports: the stack's modules load in _main
+        print(f"{name}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str], name: str) -> int:
+    from hman_driver.config import ConfigError
+
+    from .common import UsageError
+
+    try:
+        args = build_parser(command_of(argv)).parse_args(argv)
+    except SystemExit as exc:  # argparse has printed its one line (or --help)
+        return exc.code if isinstance(exc.code, int) else 2
     logging.basicConfig(
         level=[logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)],
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
@@ -73,15 +92,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
-        print(f"hman: config error: {exc}", file=sys.stderr)
+        print(f"{name}: config error: {exc}", file=sys.stderr)
         return 2
-    except (ConnectionError, TimeoutError, KeyError, FileNotFoundError) as exc:
+    except UsageError as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 2
+    except (ConnectionError, TimeoutError, KeyError, OSError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"hman {args.command}: {msg}", file=sys.stderr)
+        print(f"{name}: {msg}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"hman {args.command}: interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":

@@ -7,9 +7,10 @@ import json
 import time
 
 from hman_driver.busload import cycle_budget
+from hman_driver.config import load_config
 from hman_driver.robot import Command
 
-from .common import add_bus_args, add_config_args, load, target
+from .common import add_bus_args, add_config_args, load, positive_int, positive_seconds, target
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,16 +22,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.set_defaults(func=bench_bus)
     c = bsub.add_parser("cycle", help="emulator + driver cycles per second, flat out in lockstep")
     add_bus_args(c)
-    c.add_argument("--cycles", type=int, default=5000)
+    c.add_argument("--cycles", type=positive_int, default=5000)
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=bench_cycle)
     e = bsub.add_parser("estimator", help="the paper's simulation through the whole stack (flat out)")
     e.add_argument("--scenario", required=True, metavar="FILE", help="e.g. config/scenarios/paper_stiff.yaml")
-    e.add_argument("--seeds", type=int, default=1)
+    e.add_argument("--seeds", type=positive_int, default=1)
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=bench_estimator)
     lp = bsub.add_parser("loop", help="loop timing at the real rate vs a bare sleep loop; DEKF cost")
-    lp.add_argument("--duration", type=float, default=60.0, help="seconds (default 60)")
+    lp.add_argument("--duration", type=positive_seconds, default=60.0, help="seconds (default 60)")
     lp.add_argument(
         "--recorder",
         choices=["both", "on", "off"],
@@ -42,7 +43,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def bench_bus(args: argparse.Namespace) -> int:
-    budget = cycle_budget(load(args))
+    cfg = load_config(args.config)  # not load(): an overloaded config is what this shows
+    budget = cycle_budget(cfg)
     if args.json:
         print(
             json.dumps(
@@ -62,7 +64,7 @@ def bench_bus(args: argparse.Namespace) -> int:
         )
     else:
         print(budget.table())
-    return 0 if budget.load <= load(args).loop.max_bus_load else 1
+    return 0 if budget.load <= cfg.loop.max_bus_load else 1
 
 
 def bench_cycle(args: argparse.Namespace) -> int:

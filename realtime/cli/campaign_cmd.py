@@ -6,14 +6,13 @@ import argparse
 import contextlib
 import sys
 from collections.abc import Iterator, Sequence
-from pathlib import Path
 
-from hman_driver.config import ConfigError, load_objects
+from hman_driver.config import ConfigError, default_objects_path, load_objects
 
 from .. import campaign
 from ..campaign import TrialOutcome, TrialSpec
 from . import run_cmd
-from .common import load
+from .common import UsageError, check_output_dir, load, non_negative_int, positive_int
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -29,12 +28,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="campaign folder (e.g. recordings/campaign)")
     p.add_argument("--objects", default="all", help="'all' (config/objects.yaml) or a comma-separated list")
     p.add_argument(
-        "--trials", type=int, default=25, help="trials per object (default: %(default)s, the paper's)"
+        "--trials",
+        type=positive_int,
+        default=25,
+        help="trials per object (default: %(default)s, the paper's)",
     )
-    p.add_argument("--jobs", type=int, default=2, help="worker processes (default: %(default)s)")
-    p.add_argument("--indentation-s", type=float, help="override actions.indentation.duration_s")
-    p.add_argument("--sliding-s", type=float, help="override actions.sliding.duration_s")
-    p.add_argument("--seed", type=int, default=0, help="campaign seed (default: %(default)s)")
+    p.add_argument("--jobs", type=positive_int, default=2, help="worker processes (default: %(default)s)")
+    run_cmd.add_duration_args(p)
+    p.add_argument("--seed", type=non_negative_int, default=0, help="campaign seed (default: %(default)s)")
     p.add_argument("--config", metavar="YAML", help="config file (default: config/hman.yaml)")
     p.add_argument("--no-resume", action="store_true", help="re-record trials that are already there")
     p.set_defaults(func=run)
@@ -48,7 +49,10 @@ def object_list(text: str) -> list[str]:
     names = [n.strip() for n in text.split(",") if n.strip()]
     bad = [n for n in names if n not in known]
     if bad or not names:
-        raise SystemExit(f"hman campaign: --objects: unknown {bad or text!r}; known: {', '.join(known)}")
+        raise UsageError(
+            f"--objects: unknown {', '.join(bad) if bad else repr(text)} (not in {default_objects_path()}); "
+            f"known: {', '.join(known)}"
+        )
     return names
 
 
@@ -80,7 +84,7 @@ def run_one(spec: TrialSpec) -> TrialOutcome:
         cfg = load(args, run_cmd.overrides_from(args))
         with argv_as(["hman", "run", *argv]):
             done = run_cmd.run_trial(args, cfg, actions, status=None, say=None)
-    except (run_cmd.RunError, ConfigError, OSError) as exc:
+    except (run_cmd.RunError, ConfigError, ValueError, OSError) as exc:
         return TrialOutcome(spec, "failed", str(exc))
     except KeyboardInterrupt:
         return TrialOutcome(spec, "aborted", "interrupted")
@@ -105,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         print("hman campaign: --trials and --jobs must be ≥ 1", file=sys.stderr)
         return 2
     objects = object_list(args.objects)
-    out = Path(args.out)
+    out = check_output_dir(args.out, "--out")
     specs = campaign.plan(
         out,
         objects,

@@ -8,7 +8,7 @@ import time
 from hman_driver.codecs.netft import status_conditions
 from hman_driver.robot import Command, HMan
 
-from .common import add_bus_args, load, target
+from .common import add_bus_args, load, positive_int, target
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -20,7 +20,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "the status. Without --interface it runs against the built-in emulator.",
     )
     add_bus_args(p)
-    p.add_argument("--cycles", type=int, default=200, help="zero-torque cycles to run (default 200)")
+    p.add_argument("--cycles", type=positive_int, default=200, help="zero-torque cycles to run (default 200)")
     p.set_defaults(func=run)
 
 
@@ -88,7 +88,9 @@ def report(robot: HMan, st, states, fresh: int, cycles: int, t_setup: float, t_c
             f"{d.abort_connection.replace('_', ' ')} after {d.master_heartbeat_timeout_ms} ms without it"
         )
     else:
-        lines.append("master heartbeat: off (drives.master_heartbeat_ms = 0): the drives do not watch the master")
+        lines.append(
+            "master heartbeat: off (drives.master_heartbeat_ms = 0): the drives do not watch the master"
+        )
     for _t, kind, text in robot.events[-5:]:
         lines.append(f"  {kind}: {text}")
     lines.append(f"bus budget: {100 * robot.budget.load:.1f} % worst case at {robot.cfg.loop.rate_hz:g} Hz")

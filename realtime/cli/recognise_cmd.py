@@ -7,6 +7,8 @@ import json
 import sys
 import time
 
+from .common import check_output_dir, non_negative_int, positive_int
+
 # recognition (scikit-learn, scipy.stats) is imported when this command runs, not at parser
 # build time: every `hman …` builds the whole parser, and the import would cost `hman sim`,
 # `hman run` and `hman check` ~0.5 s each (tens of seconds under the vcan VM's TCG).
@@ -22,14 +24,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "the paper's. Bad or unfinished files are skipped with a warning.",
     )
     p.add_argument("dir", metavar="DIR", help="campaign folder (recordings, searched recursively)")
-    p.add_argument("--repeats", type=int, help="CV repetitions (default: recognition.classify.REPEATS)")
     p.add_argument(
-        "--gmm-repeats", type=int, help="GMM repetitions (default: recognition.classify.GMM_REPEATS)"
+        "--repeats", type=positive_int, help="CV repetitions (default: recognition.classify.REPEATS)"
     )
     p.add_argument(
-        "--seed", type=int, default=0, help="seed of the CV splits and GMM inits (default: %(default)s)"
+        "--gmm-repeats",
+        type=non_negative_int,
+        help="GMM repetitions (default: recognition.classify.GMM_REPEATS)",
     )
-    p.add_argument("--jobs", type=int, default=2, help="processes loading recordings (default: %(default)s)")
+    p.add_argument(
+        "--seed",
+        type=non_negative_int,
+        default=0,
+        help="seed of the CV splits and GMM inits (default: %(default)s)",
+    )
+    p.add_argument(
+        "--jobs", type=positive_int, default=2, help="processes loading recordings (default: %(default)s)"
+    )
     p.add_argument(
         "--no-cache",
         action="store_true",
@@ -42,6 +53,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.plot:  # before the analysis, which takes minutes
+        check_output_dir(args.plot, "--plot")
     from recognition import classify, report
 
     if args.repeats is None:

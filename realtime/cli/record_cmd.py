@@ -21,6 +21,8 @@ from recognition.recording import (
     recover,
 )
 
+from .common import check_output_file
+
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     i = sub.add_parser(
@@ -202,6 +204,8 @@ def plot(rec: Recording, out: str | Path) -> None:
 
 
 def inspect(args: argparse.Namespace) -> int:
+    if args.plot:
+        check_output_file(args.plot, "--plot")
     try:
         info = summary(args.file)
         if args.json:
@@ -271,6 +275,7 @@ def replay_cmd(args: argparse.Namespace) -> int:
 def recover_cmd(args: argparse.Namespace) -> int:
     src = Path(args.file)
     out = Path(args.output) if args.output else src.with_name(src.stem + ".recovered.mcap")
+    check_output_file(out, "-o/--output" if args.output else "the default output (-o)")
     try:
         rep = recover(src, out)
     except RecordingError as exc:

@@ -16,7 +16,16 @@ from hman_driver.config import HManConfig
 
 from ..actions import ACTION_NAMES
 from ..trial import Trial, TrialResult
-from .common import Target, add_bus_args, load, target
+from .common import (
+    Target,
+    UsageError,
+    add_bus_args,
+    check_output_file,
+    is_real_bus,
+    load,
+    positive_seconds,
+    target,
+)
 
 if TYPE_CHECKING:
     # The recorder (and the recording format under it) is imported when a run records.
@@ -32,15 +41,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--interface the built-in emulator is the robot; with --interface socketcan --channel can0 the real one.",
     )
     add_bus_args(p)
-    p.add_argument("--actions", default=",".join(ACTION_NAMES), help="comma-separated, default: %(default)s")
+    p.add_argument(
+        "--actions",
+        type=actions_arg,
+        default=",".join(ACTION_NAMES),
+        help="comma-separated, default: %(default)s",
+    )
     p.add_argument(
         "--pace",
         choices=["realtime", "flat-out"],
         default="realtime",
         help="realtime (default) paces at loop.rate_hz; flat-out only with the emulator",
     )
-    p.add_argument("--indentation-s", type=float, help="override actions.indentation.duration_s")
-    p.add_argument("--sliding-s", type=float, help="override actions.sliding.duration_s")
+    add_duration_args(p)
     rec = p.add_mutually_exclusive_group()
     rec.add_argument(
         "--record",
@@ -50,21 +63,37 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--no-record", action="store_true", help="do not record the trial")
     p.add_argument(
         "--progress",
-        type=float,
+        type=positive_seconds,
         metavar="S",
         help="print 'progress t=<robot s> wall=<epoch s>' every S s of wall time (for scripts; I/O on the loop)",
     )
     p.set_defaults(func=run)
 
 
+def add_duration_args(p: argparse.ArgumentParser) -> None:
+    """``--indentation-s`` / ``--sliding-s`` (``hman run`` and ``hman campaign``): positive, finite."""
+    p.add_argument("--indentation-s", type=positive_seconds, help="override actions.indentation.duration_s")
+    p.add_argument("--sliding-s", type=positive_seconds, help="override actions.sliding.duration_s")
+
+
 def parse_actions(text: str) -> list[str]:
+    """The action names of ``--actions`` (``ValueError`` naming the unknown ones)."""
     names = [a.strip() for a in text.split(",") if a.strip()]
     bad = [a for a in names if a not in ACTION_NAMES]
     if bad or not names:
-        raise SystemExit(
-            f"hman run: --actions: unknown {bad or text!r}; choose from {', '.join(ACTION_NAMES)}"
+        raise ValueError(
+            f"unknown {', '.join(bad) if bad else repr(text)}; choose from {', '.join(ACTION_NAMES)}"
         )
     return names
+
+
+def actions_arg(text: str) -> str:
+    """argparse type of ``--actions``: checked at parse time, kept as written (campaign specs)."""
+    try:
+        parse_actions(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 def overrides_from(args: argparse.Namespace) -> dict:
@@ -247,10 +276,14 @@ def run_trial(
 
 def run(args: argparse.Namespace) -> int:
     actions = parse_actions(args.actions)
+    if args.pace == "flat-out" and is_real_bus(args):
+        raise UsageError(
+            f"--pace flat-out is for the emulator (built in, virtual or vcan); on {args.interface} "
+            f"{args.channel} the robot runs in real time (--pace realtime)"
+        )
+    if args.record:
+        check_output_file(args.record, "--record")
     cfg = load(args, overrides_from(args))
-    if args.pace == "flat-out" and args.interface and not args.channel.startswith("vcan"):
-        print("hman run: --pace flat-out is for the emulator; the robot runs in real time", file=sys.stderr)
-        return 2
     try:
         # The live status line (rewritten in place with \r) is for a terminal; piped into a
         # log or a test it is noise, and I/O on the loop (--progress is the scripts' option).
@@ -266,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
         for w in rec_report.warnings():
             print(f"hman run: {w}", file=sys.stderr)
     if not result.completed:
-        return 1
+        return 130 if result.reason.startswith("interrupted") else 1
     return 0 if rec_report is None or rec_report.complete else 3
 
 

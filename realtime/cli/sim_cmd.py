@@ -9,7 +9,7 @@ import struct
 import threading
 from typing import Any
 
-from .common import add_config_args, load
+from .common import add_config_args, check_object, load, non_negative_int
 
 # struct can_frame of <linux/can.h>, as python-can's socketcan backend packs it.
 _CAN_FRAME_HEADER = struct.Struct("=IBB1xB")
@@ -27,8 +27,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--interface", default="socketcan", help="python-can interface (default socketcan)")
     p.add_argument("--channel", default="vcan0", help="CAN channel (default vcan0)")
     p.add_argument("--object", metavar="NAME", help="object of config/objects.yaml (default: free space)")
-    p.add_argument("--seed", type=int)
-    p.add_argument("--trial", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int)
+    p.add_argument("--trial", type=non_negative_int, default=0)
     p.add_argument("--bilateral", action="store_true", help="force law also pulls (the paper's simulation)")
     p.set_defaults(func=run)
 
@@ -77,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from sim_backend import Emulator
 
     cfg = load(args)
+    check_object(args.object)
     bus = open_bus(cfg.can, None, interface=args.interface, channel=args.channel)
     direct_send(bus)
     stop = threading.Event()

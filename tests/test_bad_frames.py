@@ -1,0 +1,153 @@
+"""Random frames on every CAN id the master listens to (hypothesis): ``HMan.read()`` never raises,
+and a frame that is malformed (wrong length for its id, remote, 29-bit) changes nothing and is
+counted. Written against the public API (frames on the bus, ``sync``/``read``, ``stats``), not
+the dispatch table behind it.
+
+Lengths are from the standards, not from the code: a CiA 402 TPDO carries its mapped objects
+(0x6064 INTEGER32 + 0x6077 INTEGER16 = 6 bytes; 0x6041 UNSIGNED16 = 2), a heartbeat 1 byte, EMCY
+and SDO 8 bytes (CiA 301); the Net F/T's data replies are 8 and 6 bytes (ATI manual, section 15),
+so 0..5 and 7 bytes are wrong for any of its ids.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Iterator
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hman_driver.config import load_config
+from hman_driver.robot import HMan
+from hman_driver.transport import master_receive_ids
+
+CFG = load_config()
+NODES = [n.node_id for n in CFG.drives.nodes]
+LISTENED = master_receive_ids(CFG)
+# Expected payload lengths per id for the ids of the drives (CiA 301 / CiA 402, default mapping).
+DRIVE_LENGTHS: dict[int, set[int]] = {}
+for _n in NODES:
+    DRIVE_LENGTHS |= {0x180 + _n: {6}, 0x280 + _n: {2}, 0x700 + _n: {1}, 0x080 + _n: {8}, 0x580 + _n: {8}}
+SENSOR_IDS = [i for i in LISTENED if i not in DRIVE_LENGTHS]
+SENSOR_LENGTHS = {6, 8}
+OTHER_IDS = [0x000, 0x001, 0x07F, 0x100, 0x1FF, 0x600 + NODES[0], 0x7E5, 0x7FF]
+
+_channels = itertools.count()
+
+
+@pytest.fixture(scope="module")
+def robot() -> Iterator[tuple[HMan, can.BusABC]]:
+    """The master on a virtual bus (no set-up: nothing answers) and a bus to send frames from."""
+    channel = f"bad-frames-{next(_channels)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    sender = can.Bus(interface="virtual", channel=channel)
+    r = HMan(CFG, bus=bus)
+    try:
+        yield r, sender
+    finally:
+        sender.shutdown()
+        bus.shutdown()
+
+
+def wrong_length(can_id: int) -> st.SearchStrategy[int]:
+    good = DRIVE_LENGTHS.get(can_id, SENSOR_LENGTHS)
+    return st.sampled_from([n for n in range(9) if n not in good])
+
+
+@st.composite
+def malformed(draw: st.DrawFn) -> can.Message:
+    """A frame the master must not act on: a wrong length on a listened id, a remote or 29-bit
+    frame of a listened id, or an id nobody uses."""
+    kind = draw(st.sampled_from(["length", "remote", "extended", "other"]))
+    can_id = draw(st.sampled_from(LISTENED if kind != "other" else OTHER_IDS))
+    n = draw(wrong_length(can_id)) if kind == "length" else draw(st.integers(0, 8))
+    return can.Message(
+        arbitration_id=can_id,
+        data=draw(st.binary(min_size=n, max_size=n)),
+        is_remote_frame=kind == "remote",
+        is_extended_id=kind == "extended",
+        dlc=n,
+    )
+
+
+@st.composite
+def anything(draw: st.DrawFn) -> can.Message:
+    """Any frame: a listened or foreign id, any length (the right one too), any flags."""
+    can_id = draw(st.sampled_from(LISTENED + OTHER_IDS))
+    n = draw(st.integers(0, 8))
+    return can.Message(
+        arbitration_id=can_id,
+        data=draw(st.binary(min_size=n, max_size=n)),
+        is_remote_frame=draw(st.booleans()),
+        is_extended_id=draw(st.booleans()),
+        dlc=n,
+    )
+
+
+def cycle(r: HMan, sender: can.BusABC, frames: list[can.Message]):  # type: ignore[no-untyped-def]
+    """One cycle with ``frames`` on the bus; the virtual bus delivers on send, so a deadline of
+    now still reads every one of them (read() drains the queue without waiting)."""
+    r.sync()
+    for f in frames:
+        sender.send(f)
+    return r.read(time.perf_counter())
+
+
+def observable(state) -> tuple:  # type: ignore[no-untyped-def]
+    """What a frame could change: positions, torques, statuswords, force, freshness."""
+    return (state.q, state.torque, state.statusword, state.wrench, state.force_normal, state.drives_fresh)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(frames=st.lists(malformed(), min_size=1, max_size=12))
+def test_malformed_frames_change_nothing_and_are_counted(
+    robot: tuple[HMan, can.BusABC], frames: list[can.Message]
+) -> None:
+    r, sender = robot
+    before = observable(cycle(r, sender, []))
+    events = len(r.events)
+    bad0, unknown0, rx0 = sum(r.stats.bad_length.values()), r.stats.unknown_id, r.stats.frames_rx
+    after = cycle(r, sender, frames)
+    assert observable(after) == before
+    assert len(r.events) == events  # no EMCY, no fault from a frame that is not one
+    flagged = [f for f in frames if f.is_remote_frame or f.is_extended_id or f.arbitration_id in OTHER_IDS]
+    sdo = {0x580 + n for n in NODES}
+    # An SDO answer outside the set-up is ignored whatever its length (no request to answer).
+    counted = [f for f in frames if f in flagged or f.arbitration_id not in sdo]
+    unknown = r.stats.unknown_id - unknown0
+    bad = sum(r.stats.bad_length.values()) - bad0
+    assert r.stats.frames_rx - rx0 == len(frames)
+    assert unknown >= len(flagged)
+    # every other frame is counted too: as a bad length, or as an id this request does not use
+    # (the Net F/T's long-data ids while short data is requested)
+    assert unknown + bad == len(counted)
+    assert bad >= sum(
+        1 for f in frames if f not in flagged and f.arbitration_id in DRIVE_LENGTHS.keys() - sdo
+    )
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(frames=st.lists(anything(), max_size=16))
+def test_any_frames_never_raise(robot: tuple[HMan, can.BusABC], frames: list[can.Message]) -> None:
+    r, sender = robot
+    rx0 = r.stats.frames_rx
+    state = cycle(r, sender, frames)
+    assert r.stats.frames_rx - rx0 == len(frames)
+    assert len(state.q) == 2
+
+
+def test_a_well_formed_tpdo_does_act(robot: tuple[HMan, can.BusABC]) -> None:
+    """The harness can see a change: position actual 0x6064 = 40000 increments (one revolution
+    at the default 40 000 increments/rev) in TPDO1 of node 1 moves q1 by 2π."""
+    r, sender = robot
+    zero = can.Message(arbitration_id=0x180 + NODES[0], data=bytes(6), is_extended_id=False)
+    turn = can.Message(
+        arbitration_id=0x180 + NODES[0], data=bytes.fromhex("409c00000000"), is_extended_id=False
+    )
+    before = cycle(r, sender, [zero])
+    after = cycle(r, sender, [turn])
+    assert after.q[0] - before.q[0] == pytest.approx(2 * math.pi, abs=1e-9)
