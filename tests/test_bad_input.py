@@ -141,6 +141,17 @@ def test_a_binary_file_is_named_as_such(tmp_path: Path, kind: str) -> None:
 LONG = "a" * 300 + ".mcap"
 
 
+def without_object(eds: str, index: str) -> str:
+    """``eds`` without object ``index`` (its section, sub-index sections and list entry)."""
+    out, skip = [], False
+    for line in eds.splitlines():
+        if line.startswith("["):
+            skip = line[1:].upper().startswith(index)
+        if not skip and line.split("=")[-1].strip().upper() != f"0X{index}":
+            out.append(line)
+    return "\n".join(out) + "\n"
+
+
 def cli_cases(tmp: Path) -> list[tuple[list[str], str]]:
     """(argv, what the one line must name); ``tmp`` holds the files some cases need."""
     binary = tmp / "binary.yaml"
@@ -148,6 +159,13 @@ def cli_cases(tmp: Path) -> list[tuple[list[str], str]]:
     unknown = write(tmp, "loop: {rate_hzz: 1}\n", "unknown.yaml")
     wrong = write(tmp, "loop: {rate_hz: fast}\n", "wrong.yaml")
     slow = write(tmp, "can: {bitrate_bit_per_s: 125000}\n", "slow.yaml")
+    no_eds = tmp / "no-eds"
+    no_eds.mkdir(exist_ok=True)
+    shutil.copy(config_dir() / "hman.yaml", no_eds)
+    short_eds = tmp / "short-eds"
+    short_eds.mkdir(exist_ok=True)
+    shutil.copy(config_dir() / "hman.yaml", short_eds)
+    (short_eds / "drive.eds").write_text(without_object((config_dir() / "drive.eds").read_text(), "6077"))
     rec = tmp / "in.mcap"
     rec.write_bytes(b"not read: the output is checked first")
     return [
@@ -182,6 +200,8 @@ def cli_cases(tmp: Path) -> list[tuple[list[str], str]]:
         (["check", "--config", str(wrong)], "loop.rate_hz"),
         (["check", "--config", str(tmp / "missing.yaml")], "missing.yaml"),
         (["check", "--config", str(slow)], "can.bitrate_bit_per_s"),
+        (["check", "--config", str(no_eds / "hman.yaml")], "drives.eds_file"),
+        (["check", "--config", str(short_eds / "hman.yaml")], "0x6077"),
         (["campaign", "--out", str(tmp / "c"), "--trials", "0"], "--trials"),
         (["campaign", "--out", str(tmp / "c"), "--seed", "-1"], "--seed"),
         (["campaign", "--out", str(tmp / "c"), "--objects", "foo"], "--objects"),
@@ -286,6 +306,21 @@ def test_ctrl_c_during_set_up_is_one_line_and_130(
     err = capsys.readouterr().err
     assert err.strip().splitlines()[-1] == "hman check: interrupted" and "Traceback" not in err
     assert any("drives shut down" in r.getMessage() for r in caplog.records)
+
+
+def test_a_drive_refusing_set_up_is_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from hman_driver.drive import DriveFaultError
+    from hman_driver.robot import HMan
+
+    def fault(self: HMan, *a: object, **k: object) -> None:
+        raise DriveFaultError("node 1: FAULT (statusword 0x0008) while enabling", 1, 0x2310)
+
+    monkeypatch.setattr(HMan, "setup", fault)
+    assert main(["check"]) == 1
+    err = capsys.readouterr().err
+    assert err.strip() == "hman check: node 1: FAULT (statusword 0x0008) while enabling"
 
 
 def test_an_early_failure_shuts_the_inline_bus_down(caplog: pytest.LogCaptureFixture) -> None:

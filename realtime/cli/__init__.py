@@ -101,6 +101,21 @@ def _main(argv: list[str], name: str) -> int:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"{name}: {msg}", file=sys.stderr)
         return 1
+    except Exception as exc:
+        if not _robot_error(exc):
+            raise  # a bug: its traceback is the report
+        print(f"{name}: {exc}", file=sys.stderr)
+        return 1
+
+
+def _robot_error(exc: Exception) -> bool:
+    """A drive refusing, faulting or lost (hman_driver.drive.DriveError, robot.DriveLost): the
+    robot's answer, said in one line. Looked up in sys.modules: a command that never loaded the
+    drive code (hman sim, recognise) cannot raise them, and need not import canopen to know."""
+    drive, robot = sys.modules.get("hman_driver.drive"), sys.modules.get("hman_driver.robot")
+    return (drive is not None and isinstance(exc, drive.DriveError)) or (
+        robot is not None and isinstance(exc, robot.DriveLost)
+    )
 
 
 if __name__ == "__main__":

@@ -14,7 +14,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
-from hman_driver.config import HManConfig, default_objects_path, load_config, load_objects
+from hman_driver.config import (
+    ConfigError,
+    HManConfig,
+    default_config_path,
+    default_objects_path,
+    load_config,
+    load_objects,
+    resolve,
+)
 from hman_driver.config.bounds import check_bus_budget
 
 log = logging.getLogger("hman")
@@ -154,6 +162,19 @@ def check_bus_args(args: argparse.Namespace) -> None:
         )
 
 
+def check_eds_files(cfg: HManConfig, path: str | None) -> None:
+    """Every drive's EDS (``drives.eds_file`` or its node's own) exists beside the config."""
+    for i, node in enumerate(cfg.drives.nodes):
+        name = cfg.drives.eds_file_for(node)
+        eds = resolve(path, name)
+        if not eds.is_file():
+            key = f"drives.nodes[{i}].eds_file" if node.eds_file is not None else "drives.eds_file"
+            shown = path if path is not None else default_config_path()
+            raise ConfigError(
+                shown, key, name, f"an existing EDS file ({eds} not found; relative to the config)"
+            )
+
+
 def is_real_bus(args: argparse.Namespace) -> bool:
     """A physical CAN bus (not the built-in emulator, python-can's virtual bus or a vcan)."""
     interface = getattr(args, "interface", None)
@@ -168,6 +189,7 @@ def load(args: argparse.Namespace, overrides: dict[str, Any] | None = None) -> H
     path = getattr(args, "config", None)
     cfg = load_config(path, overrides)
     check_bus_budget(cfg, path)
+    check_eds_files(cfg, path)
     if getattr(args, "interface", None) is None:  # the object is the built-in emulator's
         check_object(getattr(args, "object", None))
     return cfg
@@ -221,14 +243,17 @@ def target(args: argparse.Namespace, cfg: HManConfig, bilateral: bool = False) -
     from hman_driver.transport import exact_filters, master_receive_ids
     from sim_backend import inline_emulator  # lazily: the robot path never loads the emulator
 
-    bus, emu = inline_emulator(
-        cfg,
-        getattr(args, "object", None),
-        seed=getattr(args, "seed", None),
-        trial=getattr(args, "trial", 0),
-        config_path=getattr(args, "config", None),
-        bilateral=bilateral,
-    )
+    try:
+        bus, emu = inline_emulator(
+            cfg,
+            getattr(args, "object", None),
+            seed=getattr(args, "seed", None),
+            trial=getattr(args, "trial", 0),
+            config_path=getattr(args, "config", None),
+            bilateral=bilateral,
+        )
+    except ValueError as exc:  # the emulated drives refuse what the config gave them (e.g. an EDS)
+        raise UsageError(f"the built-in emulator cannot start with this config: {exc}") from None
     bus.set_filters(exact_filters(master_receive_ids(cfg)))
     emu.object_name = getattr(args, "object", None)
     try:
