@@ -103,8 +103,10 @@ class Emulator:
         if isinstance(obj, str):
             library = load_objects()
             if obj not in library.objects:
+                from hman_driver.config import default_objects_path  # the library in use, by name
+
                 raise KeyError(
-                    f"object {obj!r} is not in config/objects.yaml; known: {', '.join(sorted(library.objects))}"
+                    f"object {obj!r} is not in {default_objects_path()}; known: {', '.join(sorted(library.objects))}"
                 )
             obj = library.objects[obj]
         if isinstance(obj, ObjectConfig):

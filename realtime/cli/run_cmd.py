@@ -299,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
         for w in rec_report.warnings():
             print(f"hman run: {w}", file=sys.stderr)
     if not result.completed:
-        return 130 if result.reason.startswith("interrupted") else 1
+        return 1
     return 0 if rec_report is None or rec_report.complete else 3
 
 
