@@ -74,11 +74,12 @@ def positive_seconds(text: str) -> float:
 
 # ------------------------------------------------------------------ paths the command will write
 def _name_too_long(path: Path) -> str | None:
+    """Why a component of ``path`` is too long a file name (ENAMETOOLONG at open), or None."""
+    try:
+        limit = os.pathconf(path.anchor or ".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255  # NAME_MAX of Linux file systems
     for part in path.parts:
-        try:
-            limit = os.pathconf(path.anchor or ".", "PC_NAME_MAX")
-        except (OSError, ValueError):
-            limit = 255
         if len(os.fsencode(part)) > limit:
             return f"the name {part[:20]}… is {len(os.fsencode(part))} bytes, the file system allows {limit}"
     return None
@@ -96,7 +97,7 @@ def _writable_dir(path: Path) -> str | None:
     try:  # create and remove a file: permission bits alone say nothing for root, /proc or a read-only mount
         fd, name = tempfile.mkstemp(dir=probe, prefix=".hman-write-test-")
     except OSError as exc:
-        return f"{probe}: {exc.strerror or exc}"
+        return f"cannot create a file in {probe}: {exc.strerror or exc}"
     os.close(fd)
     os.unlink(name)
     return None
