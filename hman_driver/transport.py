@@ -101,7 +101,7 @@ def socketcan_hint(channel: str, bitrate: int, exc: BaseException) -> str:
     if code == errno.EAFNOSUPPORT:
         return (
             "; this kernel has no SocketCAN (errno 97, EAFNOSUPPORT), so no CAN device can be opened: "
-            "load it with `modprobe can_raw` (as root), or leave out --interface to use the built-in emulator"
+            "load it with `modprobe can_raw` (as root), or use the built-in emulator (hman run or check without --interface)"
         )
     q = shlex.quote(channel)
     if channel.startswith("vcan"):
