@@ -524,7 +524,7 @@ def test_torque_scaling_keys_from_yaml(tmp_path):
     typo = tmp_path / "typo.yaml"
     typo.write_text("drives:\n  torque_reference: rated_curent\n")
     with pytest.raises(
-        ConfigError, match=r"typo.yaml: drives.torque_reference: got 'rated_curent', expected one of"
+        ConfigError, match=r"typo.yaml: drives.torque_reference = 'rated_curent': expected one of"
     ):
         load_dataclass(HManConfig, typo)
     no_kt = tmp_path / "no_kt.yaml"
