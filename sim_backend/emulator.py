@@ -132,9 +132,8 @@ class Emulator:
                 if cid == self._sync_id:
                     self._on_sync()
                 elif cid == self._ft_id:
-                    if not self.netft.on_request(
-                        data, self.plant.state.f_normal, self.plant.state.f_tangential
-                    ):
+                    plant = self.plant
+                    if not self.netft.on_request(data, plant.f_normal, plant.f_tangential):
                         stats.bad_length += 1
                 elif self._drive_frame(cid, data, msg.timestamp):
                     pass
@@ -171,9 +170,9 @@ class Emulator:
             d.on_sync(self.sim_time)
 
     def _feedback(self, t1: float = 0.0, t2: float = 0.0) -> None:
-        s = self.plant.state
-        q1, q2 = self.kin.inverse(s.x_normal, s.x_tangential)
-        w1, w2 = self.kin.inverse(s.v_normal, s.v_tangential)
+        p = self.plant
+        q1, q2 = self.kin.inverse(p.x_normal, p.x_tangential)
+        w1, w2 = self.kin.inverse(p.v_normal, p.v_tangential)
         self.drives[0].set_feedback(q1, w1, t1)
         self.drives[1].set_feedback(q2, w2, t2)
 

@@ -29,6 +29,8 @@ class _EmulatorEnd(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         msg.timestamp = time.time()
         master = self._master
+        if not master._accepts(msg):
+            return  # what the master's filters would drop in recv() never enters its queue
         master._rx.append(msg)
         if master._waiting:  # another thread (canopen's notifier during set-up) waits in recv
             with master._cond:
@@ -64,6 +66,7 @@ class InlineBus(can.BusABC):
         self._cond = threading.Condition()
         self._waiting = 0  # threads blocked in recv; the loop thread never is (frames are queued)
         self._periodic: list[_InlineCyclicTask] = []
+        self._exact: tuple[int, frozenset[int]] | None = None  # (mask, ids) of exact 11-bit filters
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         self.emulator_end = _EmulatorEnd(self)
 
@@ -77,6 +80,36 @@ class InlineBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self.emulator is not None:
             self.emulator.handle(msg)
+
+    def _apply_filters(self, filters: Any) -> None:
+        """Filter on the way in (a frame the master would drop is never queued), as a kernel
+        does: python-can's software filter loops over every filter for every frame in
+        ``recv``, a good part of a flat-out cycle. Filters that are all 11-bit with one mask (what
+        ``transport.exact_filters`` makes) become one set lookup; any others use python-can's own
+        ``_matches_filters``, so the result is the same frame for frame."""
+        self._exact = None
+        if filters:
+            masks = {f["can_mask"] for f in filters}
+            if len(masks) == 1 and all(f.get("extended") is False for f in filters):
+                mask = masks.pop()
+                self._exact = (mask, frozenset(f["can_id"] & mask for f in filters))
+        # frames queued before the filters changed are judged by the new ones, as recv() would
+        self._rx = collections.deque(m for m in self._rx if self._accepts(m))
+
+    def _accepts(self, msg: can.Message) -> bool:
+        exact = self._exact
+        if exact is not None:
+            return not msg.is_extended_id and (msg.arbitration_id & exact[0]) in exact[1]
+        return self._matches_filters(msg)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """python-can's ``recv`` without its per-frame software filter and debug log (the frames
+        here are filtered when queued): a queued frame is returned at once, unless time-driven
+        frames are due, which the full path below handles."""
+        rx = self._rx
+        if rx and time.monotonic() < self._next_poll:
+            return rx.popleft()
+        return super().recv(timeout)
 
     def _send_periodic_internal(
         self,
@@ -127,5 +160,5 @@ class InlineBus(can.BusABC):
                     finally:
                         self._waiting -= 1
         if rx:
-            return rx.popleft(), False
+            return rx.popleft(), True  # filtered when queued (_accepts)
         return None, False

@@ -49,6 +49,7 @@ def free_tap(plant: Plant, v_in: float, max_periods: int = 5000) -> tuple[float,
 # ------------------------------------------------------------------ the Hunt–Crossley relation
 
 
+@settings(deadline=None)  # the first example imports scipy.optimize: seconds on a loaded machine
 @given(st.floats(min_value=0.01, max_value=0.99))
 def test_hc_solution_satisfies_the_exact_relation(e: float) -> None:
     x = hunt_crossley_x(e)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 from hman_driver.busload import cycle_budget
@@ -39,6 +40,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     lp.add_argument("--json", action="store_true")
     lp.set_defaults(func=bench_loop)
+    cp = bsub.add_parser(
+        "campaign",
+        help="one campaign trial: trial-s per wall-s, per-cycle cost by stage, decode time, MB/min",
+    )
+    add_config_args(cp)
+    cp.add_argument("--object", default="sponge", help="object of config/objects.yaml (default: %(default)s)")
+    cp.add_argument("--trial", type=int, default=0, help="trial index (default: %(default)s)")
+    cp.add_argument("--seed", type=int, default=0, help="emulator seed (default: %(default)s)")
+    cp.add_argument("--json", action="store_true")
+    cp.set_defaults(func=bench_campaign)
 
 
 def bench_bus(args: argparse.Namespace) -> int:
@@ -114,3 +125,21 @@ def bench_loop(args: argparse.Namespace) -> int:
     print(json.dumps(r) if args.json else loop.table(r))
     rec = r.get("recorder") or {}
     return 0 if r["status"] == "completed" and not rec.get("dropped") and not rec.get("error") else 1
+
+
+def bench_campaign(args: argparse.Namespace) -> int:
+    from hman_driver.config import load_objects
+
+    from ..bench import campaign
+
+    known = load_objects().objects
+    if args.object not in known:
+        print(
+            f"hman bench campaign: --object {args.object!r} is not in config/objects.yaml; known: "
+            f"{', '.join(sorted(known))}",
+            file=sys.stderr,
+        )
+        return 2
+    r = campaign.bench(args.object, args.trial, args.seed, args.config)
+    print(json.dumps(r) if args.json else campaign.table(r))
+    return 0 if r["recorded"]["status"] == "completed" else 1

@@ -333,69 +333,81 @@ class Plant:
         h = dt / n
         c = d
         ft = 0.0
+        den_kv = 1.0 + h * (d + b) / mn  # the implicit denominators below, for c = d and for c = 0
+        den_free = 1.0 + h * b / mn
         i = 0
         while i < n:
             i += 1
             delta = xn - x0
             if delta > 0.0:
-                if not contact:
-                    contact = True
-                    v_cross = vn - (delta / vn) * fdn / mn if vn > 0.0 else vn
-                    if v_cross > v_th:
-                        # Touch-down fast enough to be an impact: Hunt–Crossley with λ matched to
-                        # this approach speed. The surface was crossed τ = δ/ẋ⊥ ago, inside the
-                        # last sub-step, without any contact force: rewind both axes to the
-                        # crossing (free flight, first order) so no spurious κδ²/2 enters the
-                        # impact, and integrate the rest of the period with impact sub-steps.
-                        tau = delta / vn
-                        xn = x0
-                        vn = v_cross
-                        xt -= tau * vt
-                        vt -= tau * fdt / mt
-                        delta = 0.0
-                        remaining = (n - i + 1) * h + tau
-                        n = max(1, math.ceil(remaining * n_impact / dt))
-                        h = remaining / n
-                        i = 1
-                        impact, restituting, blend = True, False, -1.0
-                        v_in = vn
-                        lam = self._xe * kappa / vn
-                        self._impact_count += 1
-                if impact:
-                    c = lam * delta
-                    if restituting:
-                        if vn >= 0.0:
-                            # Pushed back in after maximum deformation: here δ̇ = 0, so HC and KV
-                            # give the same force and the switch is seamless.
-                            impact = False
-                            c = d
-                    elif vn < 0.0:
-                        restituting = True  # past maximum deformation
-                    elif blend < 0.0 and vn > v_in + v_th:
-                        blend = 0.0  # driven in faster than it arrived: not a free impact
-                    if impact and blend >= 0.0:
-                        s = blend / self._blend_s
-                        if s >= 1.0:
-                            impact = False
-                            c = d
-                        else:
-                            c += (d - c) * s
-                            blend += h
-                else:
+                if contact and not impact:
+                    # Slow (Kelvin–Voigt) contact, most of an indentation or a slide: none of the
+                    # touch-down and impact branches below apply, and the denominator is the
+                    # precomputed one (the same expression: bit-identical).
                     c = d
+                    den = den_kv
+                else:
+                    if not contact:
+                        contact = True
+                        v_cross = vn - (delta / vn) * fdn / mn if vn > 0.0 else vn
+                        if v_cross > v_th:
+                            # Touch-down fast enough to be an impact: Hunt–Crossley with λ matched to
+                            # this approach speed. The surface was crossed τ = δ/ẋ⊥ ago, inside the
+                            # last sub-step, without any contact force: rewind both axes to the
+                            # crossing (free flight, first order) so no spurious κδ²/2 enters the
+                            # impact, and integrate the rest of the period with impact sub-steps.
+                            tau = delta / vn
+                            xn = x0
+                            vn = v_cross
+                            xt -= tau * vt
+                            vt -= tau * fdt / mt
+                            delta = 0.0
+                            remaining = (n - i + 1) * h + tau
+                            n = max(1, math.ceil(remaining * n_impact / dt))
+                            h = remaining / n
+                            den_kv = 1.0 + h * (d + b) / mn
+                            den_free = 1.0 + h * b / mn
+                            i = 1
+                            impact, restituting, blend = True, False, -1.0
+                            v_in = vn
+                            lam = self._xe * kappa / vn
+                            self._impact_count += 1
+                    if impact:
+                        c = lam * delta
+                        if restituting:
+                            if vn >= 0.0:
+                                # Pushed back in after maximum deformation: here δ̇ = 0, so HC and KV
+                                # give the same force and the switch is seamless.
+                                impact = False
+                                c = d
+                        elif vn < 0.0:
+                            restituting = True  # past maximum deformation
+                        elif blend < 0.0 and vn > v_in + v_th:
+                            blend = 0.0  # driven in faster than it arrived: not a free impact
+                        if impact and blend >= 0.0:
+                            s = blend / self._blend_s
+                            if s >= 1.0:
+                                impact = False
+                                c = d
+                            else:
+                                c += (d - c) * s
+                                blend += h
+                    else:
+                        c = d
+                    den = 1.0 + h * (c + b) / mn
                 kd = kappa * delta
-                vn_new = (vn + h * (fdn - kd) / mn) / (1.0 + h * (c + b) / mn)
+                vn_new = (vn + h * (fdn - kd) / mn) / den
                 fn = kd + c * vn_new
                 if fn < 0.0:
                     # A surface never pulls: the finger leaves faster than the surface recovers.
                     fn = 0.0
-                    vn_new = (vn + h * fdn / mn) / (1.0 + h * b / mn)
+                    vn_new = (vn + h * fdn / mn) / den_free
             else:
                 if contact:
                     contact = False
                     impact = False  # separation ends any impact phase
                 fn = 0.0
-                vn_new = (vn + h * fdn / mn) / (1.0 + h * b / mn)
+                vn_new = (vn + h * fdn / mn) / den_free
             xn += h * vn_new
             vn = vn_new
             vt, ft = coulomb_substep(vt, fdt, mu * fn, mt, h, b, v_stick)
