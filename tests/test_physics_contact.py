@@ -290,3 +290,26 @@ def test_motor_noise_has_the_configured_std() -> None:
         dv.append((plant.v_normal - v0) * cfg.mass_normal_kg / DT)  # the force that acted
     assert np.std(dv) == pytest.approx(0.05, rel=0.05)
     assert abs(np.mean(dv)) < 0.005
+
+
+def test_motor_noise_is_one_pair_of_normals_per_period_in_the_generators_order() -> None:
+    # Free space, no drag: v after k periods is Σ (u + σ·w) dt / m, with w the generator's normals
+    # taken two per period (normal axis first), also across the plant's draw-ahead blocks
+    # (1500 periods > one block of 1024).
+    sigma, u, dt, periods = 0.05, 0.3, 1e-3, 1500
+    cfg = dataclasses.replace(PlantConfig(), motor_noise_std_n=sigma, viscous_drag_ns_per_m=0.0)
+    plant = Plant(cfg, None, np.random.default_rng(7))
+    reference = np.random.default_rng(7)
+    vn = vt = 0.0
+    for _ in range(periods):
+        plant.step(u, -u, dt)
+        w = reference.standard_normal(2)
+        vn += (u + sigma * w[0]) * dt / cfg.mass_normal_kg
+        vt += (-u + sigma * w[1]) * dt / cfg.mass_tangential_kg
+    assert plant.v_normal == pytest.approx(vn, rel=1e-12, abs=1e-15)
+    assert plant.v_tangential == pytest.approx(vt, rel=1e-12, abs=1e-15)
+    # a new generator restarts the stream (nothing drawn ahead from the old one is used)
+    plant.reset(rng=np.random.default_rng(8))
+    plant.step(0.0, 0.0, dt)
+    w = np.random.default_rng(8).standard_normal(2)
+    assert plant.v_normal == pytest.approx(sigma * w[0] * dt / cfg.mass_normal_kg, rel=1e-12)

@@ -64,7 +64,7 @@ class EmulatedNetFt:
             return True
         self.requests += 1
         self.sample = (self.sample + 1) & 0xFFFFFFFF
-        n = self.rng.standard_normal(6)
+        n = self.rng.standard_normal(6).tolist()  # floats: numpy scalars make the arithmetic and round() slow
         nf, nt = self.noise_f, self.noise_t
         v = [raw[i] - self.offset[i] + (nf if i < 3 else nt) * n[i] for i in range(6)]
         w = Wrench(v[0], v[1], v[2], v[3], v[4], v[5], self.fault, self.sample)

@@ -44,6 +44,9 @@ IMPACT_BLEND_S = 2e-3
 # Minimum sub-steps per half period π√(m/κ) of the finger on the surface during an impact phase.
 IMPACT_STEPS = 400
 
+# Motor-noise periods drawn from the generator at once (Plant._normals).
+NOISE_BLOCK = 1024
+
 _KEEP = object()
 
 
@@ -68,7 +71,7 @@ class Plant:
     (also pulling, no impacts), as the paper's simulation assumes; friction there is
     ``μ |f⊥| sign(ẋ∥)`` (dissipative also while the surface pulls).  ``in_contact`` is then always true.
 
-    The plant draws from ``rng`` only for the motor noise (two normals per period, none if
+    The plant draws from ``rng`` only for the motor noise (two normals per period, drawn in blocks, none if
     ``motor_noise_std_n`` is 0), so the same seed and commands give the same trajectory.
     """
 
@@ -93,6 +96,8 @@ class Plant:
             raise ValueError("impact_blend_s > 0, impact_steps >= 1, threshold >= 0")
         self._config = config
         self._rng = rng
+        self._noise_buf: list[float] = []  # motor-noise normals drawn ahead (see _normals)
+        self._noise_at = 0
         self._bilateral = bool(bilateral)
         self._mn = float(config.mass_normal_kg)
         self._mt = float(config.mass_tangential_kg)
@@ -149,6 +154,7 @@ class Plant:
             self._set_surface(surface)  # type: ignore[arg-type]
         if rng is not None:
             self._rng = rng
+            self._noise_buf, self._noise_at = [], 0  # the new stream starts at its first draw
         self._t = float(t)
         self._xn = float(x_normal)
         self._vn = float(v_normal)
@@ -264,9 +270,9 @@ class Plant:
         if not dt > 0.0:
             raise ValueError("dt > 0")
         if self._noise > 0.0:
-            w = self._rng.standard_normal(2)
-            fdn = u_normal + self._noise * float(w[0])
-            fdt = u_tangential + self._noise * float(w[1])
+            w0, w1 = self._normals()
+            fdn = u_normal + self._noise * w0
+            fdt = u_tangential + self._noise * w1
         else:
             fdn = float(u_normal)
             fdt = float(u_tangential)
@@ -278,6 +284,19 @@ class Plant:
         else:
             self._step_unilateral(fdn, fdt, dt)
         self._t += dt
+
+    def _normals(self) -> tuple[float, float]:
+        """This period's two motor-noise normals. Drawn from ``rng`` in blocks: numpy's Generator
+        gives the same sequence for one draw of 2·k values as for k draws of 2 (its normals keep
+        no state between calls), and one call costs about as much as the two floats' arithmetic
+        for a whole period."""
+        i = self._noise_at
+        buf = self._noise_buf
+        if i >= len(buf):
+            buf = self._noise_buf = self._rng.standard_normal(2 * NOISE_BLOCK).tolist()
+            i = 0
+        self._noise_at = i + 2
+        return buf[i], buf[i + 1]
 
     def _free_coeffs(self, dt: float) -> tuple[float, float, float, float]:
         """Closed-form free flight of ``m ẍ = F − b ẋ`` over ``dt``, for both masses.
