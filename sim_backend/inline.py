@@ -105,10 +105,14 @@ class InlineBus(can.BusABC):
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """python-can's ``recv`` without its per-frame software filter and debug log (the frames
         here are filtered when queued): a queued frame is returned at once, unless time-driven
-        frames are due, which the full path below handles."""
+        frames are due, which the full path below handles. Not waiting (``timeout`` 0, the
+        loop's last look at the queue every cycle) is one pass of that path, as python-can's
+        ``recv`` would make it, without its bookkeeping."""
         rx = self._rx
         if rx and time.monotonic() < self._next_poll:
             return rx.popleft()
+        if timeout == 0.0:
+            return self._recv_internal(0.0)[0]
         return super().recv(timeout)
 
     def _send_periodic_internal(
