@@ -44,6 +44,9 @@ IMPACT_BLEND_S = 2e-3
 # Minimum sub-steps per half period π√(m/κ) of the finger on the surface during an impact phase.
 IMPACT_STEPS = 400
 
+# Motor-noise periods drawn from the generator at once (Plant._normals).
+NOISE_BLOCK = 1024
+
 _KEEP = object()
 
 
@@ -68,7 +71,7 @@ class Plant:
     (also pulling, no impacts), as the paper's simulation assumes; friction there is
     ``μ |f⊥| sign(ẋ∥)`` (dissipative also while the surface pulls).  ``in_contact`` is then always true.
 
-    The plant draws from ``rng`` only for the motor noise (two normals per period, none if
+    The plant draws from ``rng`` only for the motor noise (two normals per period, drawn in blocks, none if
     ``motor_noise_std_n`` is 0), so the same seed and commands give the same trajectory.
     """
 
@@ -93,6 +96,8 @@ class Plant:
             raise ValueError("impact_blend_s > 0, impact_steps >= 1, threshold >= 0")
         self._config = config
         self._rng = rng
+        self._noise_buf: list[float] = []  # motor-noise normals drawn ahead (see _normals)
+        self._noise_at = 0
         self._bilateral = bool(bilateral)
         self._mn = float(config.mass_normal_kg)
         self._mt = float(config.mass_tangential_kg)
@@ -149,6 +154,7 @@ class Plant:
             self._set_surface(surface)  # type: ignore[arg-type]
         if rng is not None:
             self._rng = rng
+            self._noise_buf, self._noise_at = [], 0  # the new stream starts at its first draw
         self._t = float(t)
         self._xn = float(x_normal)
         self._vn = float(v_normal)
@@ -264,9 +270,9 @@ class Plant:
         if not dt > 0.0:
             raise ValueError("dt > 0")
         if self._noise > 0.0:
-            w = self._rng.standard_normal(2)
-            fdn = u_normal + self._noise * float(w[0])
-            fdt = u_tangential + self._noise * float(w[1])
+            w0, w1 = self._normals()
+            fdn = u_normal + self._noise * w0
+            fdt = u_tangential + self._noise * w1
         else:
             fdn = float(u_normal)
             fdt = float(u_tangential)
@@ -278,6 +284,19 @@ class Plant:
         else:
             self._step_unilateral(fdn, fdt, dt)
         self._t += dt
+
+    def _normals(self) -> tuple[float, float]:
+        """This period's two motor-noise normals. Drawn from ``rng`` in blocks: numpy's Generator
+        gives the same sequence for one draw of 2·k values as for k draws of 2 (its normals keep
+        no state between calls), and one call costs about as much as the two floats' arithmetic
+        for a whole period."""
+        i = self._noise_at
+        buf = self._noise_buf
+        if i >= len(buf):
+            buf = self._noise_buf = self._rng.standard_normal(2 * NOISE_BLOCK).tolist()
+            i = 0
+        self._noise_at = i + 2
+        return buf[i], buf[i + 1]
 
     def _free_coeffs(self, dt: float) -> tuple[float, float, float, float]:
         """Closed-form free flight of ``m ẍ = F − b ẋ`` over ``dt``, for both masses.
@@ -333,69 +352,81 @@ class Plant:
         h = dt / n
         c = d
         ft = 0.0
+        den_kv = 1.0 + h * (d + b) / mn  # the implicit denominators below, for c = d and for c = 0
+        den_free = 1.0 + h * b / mn
         i = 0
         while i < n:
             i += 1
             delta = xn - x0
             if delta > 0.0:
-                if not contact:
-                    contact = True
-                    v_cross = vn - (delta / vn) * fdn / mn if vn > 0.0 else vn
-                    if v_cross > v_th:
-                        # Touch-down fast enough to be an impact: Hunt–Crossley with λ matched to
-                        # this approach speed. The surface was crossed τ = δ/ẋ⊥ ago, inside the
-                        # last sub-step, without any contact force: rewind both axes to the
-                        # crossing (free flight, first order) so no spurious κδ²/2 enters the
-                        # impact, and integrate the rest of the period with impact sub-steps.
-                        tau = delta / vn
-                        xn = x0
-                        vn = v_cross
-                        xt -= tau * vt
-                        vt -= tau * fdt / mt
-                        delta = 0.0
-                        remaining = (n - i + 1) * h + tau
-                        n = max(1, math.ceil(remaining * n_impact / dt))
-                        h = remaining / n
-                        i = 1
-                        impact, restituting, blend = True, False, -1.0
-                        v_in = vn
-                        lam = self._xe * kappa / vn
-                        self._impact_count += 1
-                if impact:
-                    c = lam * delta
-                    if restituting:
-                        if vn >= 0.0:
-                            # Pushed back in after maximum deformation: here δ̇ = 0, so HC and KV
-                            # give the same force and the switch is seamless.
-                            impact = False
-                            c = d
-                    elif vn < 0.0:
-                        restituting = True  # past maximum deformation
-                    elif blend < 0.0 and vn > v_in + v_th:
-                        blend = 0.0  # driven in faster than it arrived: not a free impact
-                    if impact and blend >= 0.0:
-                        s = blend / self._blend_s
-                        if s >= 1.0:
-                            impact = False
-                            c = d
-                        else:
-                            c += (d - c) * s
-                            blend += h
-                else:
+                if contact and not impact:
+                    # Slow (Kelvin–Voigt) contact, most of an indentation or a slide: none of the
+                    # touch-down and impact branches below apply, and the denominator is the
+                    # precomputed one (the same expression: bit-identical).
                     c = d
+                    den = den_kv
+                else:
+                    if not contact:
+                        contact = True
+                        v_cross = vn - (delta / vn) * fdn / mn if vn > 0.0 else vn
+                        if v_cross > v_th:
+                            # Touch-down fast enough to be an impact: Hunt–Crossley with λ matched to
+                            # this approach speed. The surface was crossed τ = δ/ẋ⊥ ago, inside the
+                            # last sub-step, without any contact force: rewind both axes to the
+                            # crossing (free flight, first order) so no spurious κδ²/2 enters the
+                            # impact, and integrate the rest of the period with impact sub-steps.
+                            tau = delta / vn
+                            xn = x0
+                            vn = v_cross
+                            xt -= tau * vt
+                            vt -= tau * fdt / mt
+                            delta = 0.0
+                            remaining = (n - i + 1) * h + tau
+                            n = max(1, math.ceil(remaining * n_impact / dt))
+                            h = remaining / n
+                            den_kv = 1.0 + h * (d + b) / mn
+                            den_free = 1.0 + h * b / mn
+                            i = 1
+                            impact, restituting, blend = True, False, -1.0
+                            v_in = vn
+                            lam = self._xe * kappa / vn
+                            self._impact_count += 1
+                    if impact:
+                        c = lam * delta
+                        if restituting:
+                            if vn >= 0.0:
+                                # Pushed back in after maximum deformation: here δ̇ = 0, so HC and KV
+                                # give the same force and the switch is seamless.
+                                impact = False
+                                c = d
+                        elif vn < 0.0:
+                            restituting = True  # past maximum deformation
+                        elif blend < 0.0 and vn > v_in + v_th:
+                            blend = 0.0  # driven in faster than it arrived: not a free impact
+                        if impact and blend >= 0.0:
+                            s = blend / self._blend_s
+                            if s >= 1.0:
+                                impact = False
+                                c = d
+                            else:
+                                c += (d - c) * s
+                                blend += h
+                    else:
+                        c = d
+                    den = 1.0 + h * (c + b) / mn
                 kd = kappa * delta
-                vn_new = (vn + h * (fdn - kd) / mn) / (1.0 + h * (c + b) / mn)
+                vn_new = (vn + h * (fdn - kd) / mn) / den
                 fn = kd + c * vn_new
                 if fn < 0.0:
                     # A surface never pulls: the finger leaves faster than the surface recovers.
                     fn = 0.0
-                    vn_new = (vn + h * fdn / mn) / (1.0 + h * b / mn)
+                    vn_new = (vn + h * fdn / mn) / den_free
             else:
                 if contact:
                     contact = False
                     impact = False  # separation ends any impact phase
                 fn = 0.0
-                vn_new = (vn + h * fdn / mn) / (1.0 + h * b / mn)
+                vn_new = (vn + h * fdn / mn) / den_free
             xn += h * vn_new
             vn = vn_new
             vt, ft = coulomb_substep(vt, fdt, mu * fn, mt, h, b, v_stick)
