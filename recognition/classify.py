@@ -10,7 +10,7 @@ from __future__ import annotations
 import itertools
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,9 +81,10 @@ def cross_validate(
     seed: int = 0,
     classes: Sequence[str] | None = None,
     feature_names: Sequence[str] | None = None,
+    on_repeat: Callable[[], None] | None = None,
 ) -> CVResult:
     """Stratified ``folds``-fold CV repeated ``repeats`` times; the pipeline is cloned and fitted
-    on every training fold only."""
+    on every training fold only. ``on_repeat()`` is called after each repetition (progress)."""
     pipeline = pipeline if pipeline is not None else nb_pipeline()
     y = np.asarray(y)
     classes = list(classes) if classes is not None else sorted(set(y.tolist()))
@@ -104,6 +105,8 @@ def cross_validate(
             for j in support:  # by name when the selection sees the input columns, else by index
                 name = names[j] if len(names) == X.shape[1] else str(j)
                 selected[name] = selected.get(name, 0) + 1
+        if on_repeat is not None and (i + 1) % k == 0:
+            on_repeat()
     return CVResult(correct / len(y), conf, classes, k, selected)
 
 
@@ -137,9 +140,11 @@ def cluster(
     n_components: int | None = None,
     repeats: int = GMM_REPEATS,
     seed: int = 0,
+    on_repeat: Callable[[], None] | None = None,
 ) -> ClusterResult:
     """GMM (diagonal covariances, one component per object) on standardised features, fitted
-    ``repeats`` times with different seeds; each scored by NMI against the labels (eq. 5)."""
+    ``repeats`` times with different seeds; each scored by NMI against the labels (eq. 5).
+    ``on_repeat()`` is called after each fit (progress)."""
     y = np.asarray(y)
     k = n_components if n_components is not None else len(np.unique(y))
     Z = StandardScaler().fit_transform(X)
@@ -150,6 +155,8 @@ def cluster(
             warnings.simplefilter("ignore", ConvergenceWarning)
             pred = gmm.fit_predict(Z)
         out[r] = normalized_mutual_info_score(y, pred, average_method="arithmetic")
+        if on_repeat is not None:
+            on_repeat()
     return ClusterResult(out, k)
 
 

@@ -48,6 +48,7 @@ class Trial:
     phases: dict[str, list[tuple[str, int]]]  # action name → [(phase, first row), …] in order
     psi: float  # the tap's ψ̂ (NaN if the tap gave none)
     estimates: dict[str, float] = field(default_factory=dict)  # the closing status's summary
+    emulated: bool | None = None  # metadata hman.trial "emulated" (None: not said)
 
     def __len__(self) -> int:
         return int(self.series["t"].size)
@@ -170,6 +171,7 @@ def trial_from_recording(rec: Recording) -> Trial:
         phases=phases,
         psi=float(psi) if psi is not None and r.get("ok", True) else float("nan"),
         estimates={k: float(v) for k, v in est.items() if isinstance(v, int | float)},
+        emulated={"true": True, "false": False}.get(str(meta.get("emulated", "")).lower()),
     )
 
 

@@ -8,6 +8,7 @@ source of the feature code, so changing a feature recomputes it.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -56,6 +57,7 @@ class FeatureTable:
     X: np.ndarray
     names: tuple[str, ...] = features.ALL_NAMES
     skipped: list[tuple[str, str]] = field(default_factory=list)
+    emulated: list[bool | None] = field(default_factory=list)  # per row: recorded on the emulator?
 
     @property
     def y(self) -> np.ndarray:
@@ -83,7 +85,13 @@ def _code_version() -> str:
 def trial_row(path: Path) -> dict[str, Any]:
     """Labels and features of one recording (module level: worker processes call it)."""
     tr = dataset.load_trial(path)
-    return {"object": tr.object, "group": tr.group, "trial": tr.trial, "features": features.extract(tr)}
+    return {
+        "object": tr.object,
+        "group": tr.group,
+        "trial": tr.trial,
+        "emulated": tr.emulated,
+        "features": features.extract(tr),
+    }
 
 
 def _json_safe(row: dict[str, Any]) -> dict[str, Any]:
@@ -146,7 +154,7 @@ def build_table(
             os.replace(tmp, cache_path)
         except OSError as exc:  # a read-only folder still gets its report
             warn(f"cannot write the feature cache {cache_path}: {exc}")
-    objects, groups, trials, rows, kept, skipped = [], [], [], [], [], []
+    objects, groups, trials, rows, kept, skipped, emulated = [], [], [], [], [], [], []
     for p in paths:
         rel = p.relative_to(root).as_posix()
         e = entries[rel]
@@ -160,8 +168,9 @@ def build_table(
         trials.append(int(r["trial"]))
         rows.append({k: (math.nan if v is None else float(v)) for k, v in r["features"].items()})
         kept.append(str(p))
+        emulated.append(r.get("emulated"))
     X = features.matrix(rows, features.ALL_NAMES)
-    return FeatureTable(objects, groups, trials, kept, X, features.ALL_NAMES, skipped)
+    return FeatureTable(objects, groups, trials, kept, X, features.ALL_NAMES, skipped, emulated)
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -215,8 +224,25 @@ def evaluate(
     sets: Sequence[str] = SET_ORDER,
     mp_subsets: bool = True,
     folder: str = "",
+    progress: Callable[[int, int], None] | None = None,
 ) -> Report:
-    """NB CV (and GMM NMI) for each feature set, the MP subsets and the χ² ranking of SF."""
+    """NB CV (and GMM NMI) for each feature set, the MP subsets and the χ² ranking of SF.
+    ``progress(done, total)`` counts repetitions (CV and GMM) as they finish."""
+    combos = classify.subsets(MP_NAMES) if mp_subsets else []
+    work = {"done": 0, "total": repeats * (len(sets) + len(combos)) + gmm_repeats * len(sets)}
+
+    def tick() -> None:
+        work["done"] += 1
+        if progress is not None:
+            progress(work["done"], work["total"])
+
+    def skip(units: int) -> None:  # work that will not be done (a set that cannot be evaluated)
+        work["total"] -= units
+        if progress is not None:
+            progress(work["done"], work["total"])
+
+    if progress is not None:
+        progress(0, work["total"])
     y = table.y
     classes = table.classes
     sf = table.columns(features.SF_NAMES)
@@ -231,10 +257,18 @@ def evaluate(
         why = unusable(y[ok], classes)
         if why:
             unavailable[name] = why
+            skip(repeats + gmm_repeats)
             continue
         pipe = classify.nb_pipeline(classify.CHI2_K if name == "CSSF" else None)
         cv = classify.cross_validate(
-            X[ok], y[ok], pipe, repeats=repeats, seed=seed, classes=classes, feature_names=cols
+            X[ok],
+            y[ok],
+            pipe,
+            repeats=repeats,
+            seed=seed,
+            classes=classes,
+            feature_names=cols,
+            on_repeat=tick,
         )
         used = [n for n, _ in ranking[: classify.CHI2_K]] if name == "CSSF" else cols
         gmm = None
@@ -243,8 +277,10 @@ def evaluate(
             okg = classify.finite_rows(Xg)
             if okg.sum() > len(classes):  # a mixture needs more points than components
                 gmm = classify.cluster(
-                    Xg[okg], y[okg], n_components=len(classes), repeats=gmm_repeats, seed=seed
+                    Xg[okg], y[okg], n_components=len(classes), repeats=gmm_repeats, seed=seed, on_repeat=tick
                 )
+            else:
+                skip(gmm_repeats)
         n_feat = classify.CHI2_K if name == "CSSF" else len(cols)
         results[name] = SetResult(name, used, n_feat, int(ok.sum()), cv, gmm)
     if "MP" in results:
@@ -256,15 +292,16 @@ def evaluate(
             if mp.gmm is not None and r.gmm is not None:
                 r.p_nmi = classify.welch_p(mp.gmm.nmi, r.gmm.nmi)
     subs: list[tuple[tuple[str, ...], classify.CVResult]] = []
-    if mp_subsets:
-        for combo in classify.subsets(MP_NAMES):
-            X = table.columns(combo)
-            ok = classify.finite_rows(X)
-            if unusable(y[ok], classes):
-                continue
-            subs.append(
-                (combo, classify.cross_validate(X[ok], y[ok], repeats=repeats, seed=seed, classes=classes))
-            )
+    for combo in combos:
+        X = table.columns(combo)
+        ok = classify.finite_rows(X)
+        if unusable(y[ok], classes):
+            skip(repeats)
+            continue
+        cv = classify.cross_validate(
+            X[ok], y[ok], repeats=repeats, seed=seed, classes=classes, on_repeat=tick
+        )
+        subs.append((combo, cv))
     counts: dict[str, int] = {}
     for o in table.objects:
         counts[o] = counts.get(o, 0) + 1
@@ -307,6 +344,23 @@ def _ljust(text: str, width: int) -> str:
     """Pad to a display width: the hats of ψ̂, κ̂ … are combining characters of no width."""
     shown = sum(not unicodedata.combining(ch) for ch in text)
     return text + " " * max(0, width - shown)
+
+
+def recall_rows(
+    cv: classify.CVResult, confusions: int = 2
+) -> list[tuple[int, str, float, list[tuple[str, float]]]]:
+    """Per tested object: (class number from 1, name, recall [%], its main confusions [(object, %)])."""
+    out = []
+    conf = cv.confusion
+    for i, obj in enumerate(cv.classes):
+        tot = conf[i].sum()
+        if tot == 0:
+            continue
+        worst = [
+            (cv.classes[k], 100 * conf[i, k] / tot) for k in np.argsort(-conf[i]) if k != i and conf[i, k] > 0
+        ]
+        out.append((i + 1, obj, 100 * conf[i, i] / tot, worst[:confusions]))
+    return out
 
 
 def format_text(rep: Report) -> str:
@@ -371,18 +425,11 @@ def format_text(rep: Report) -> str:
     if mp is not None and rep.n_objects > 1:
         lines.append("")
         lines.append("MP per object (recall over the CV repetitions):")
-        conf = mp.cv.confusion
-        for i, obj in enumerate(mp.cv.classes):
-            tot = conf[i].sum()
-            if tot == 0:
-                continue
-            j = np.argsort(-conf[i])
-            worst = [
-                f"{mp.cv.classes[k]} {100 * conf[i, k] / tot:.0f} %" for k in j if k != i and conf[i, k] > 0
-            ][:2]
+        for _, obj, recall, worst in recall_rows(mp.cv):
+            named = [f"{o} {pct:.0f} %" for o, pct in worst]
             lines.append(
-                f"  {obj:<34s} {rep.groups.get(obj, ''):<5s} {100 * conf[i, i] / tot:6.1f} %"
-                + (f"   confused with {', '.join(worst)}" if worst else "")
+                f"  {obj:<34s} {rep.groups.get(obj, ''):<5s} {recall:6.1f} %"
+                + (f"   confused with {', '.join(named)}" if named else "")
             )
     for path, why in rep.skipped:
         lines.append(f"skipped: {why}" if why.startswith(path) else f"skipped {path}: {why}")
@@ -534,5 +581,205 @@ def plot(rep: Report, out_dir: str | Path) -> list[Path]:
         p = out / "mp_subsets.png"
         fig.savefig(p, dpi=120, bbox_inches="tight")
         plt.close(fig)
+        written.append(p)
+    return written
+
+
+# --------------------------------------------------------------------------- the report folder
+# The paper's Table II (ψ̂ of four objects, mean ± std over 25 trials) by this library's names.
+PAPER_PSI: dict[str, tuple[str, float, float]] = {
+    "sponge_polyethylene_foam_surface": ("Sponge, polyethylene surface", 0.118, 0.0026),
+    "wool_hat": ("Wool hat", 0.441, 0.0558),
+    "acrylic": ("Acrylic", 0.299, 0.0258),
+    "steel": ("Steel", 0.632, 0.0401),
+}
+# The paper's Table III: what each set is.
+PAPER_SETS: dict[str, str] = {
+    "MP": "Mechanical properties: estimated stiffness, viscosity, friction coefficient, coefficient of restitution",
+    "SF": "Statistical features: 35 statistical features",
+    "CSSF": "Chi-square test statistical features: the first 4 statistical features ranked by χ²",
+    "EMP1": "Empirical mechanical properties 1: 1 feature for stiffness, 3 for texture (Kaboli 2019)",
+    "EMP2": "Empirical mechanical properties 2: compliance and texture (Xu 2013), roughness and fineness (Fishel 2012)",
+}
+REPORT_FILES = ("report.md", "features.csv", "results.json")
+
+
+class ReportDirError(OSError):
+    """The report folder cannot be written; ``str()`` is one line naming it."""
+
+
+def check_writable(out_dir: str | Path) -> Path:
+    """Create ``out_dir`` if needed and prove a file can be written there (before any analysis)."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".hman-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ReportDirError(f"{out}: cannot write the report there: {exc.strerror or exc}") from None
+    return out
+
+
+def features_csv(table: FeatureTable, root: str | Path | None = None) -> str:
+    """One row per trial: object, group, trial, file (relative to ``root``), then every feature."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["object", "group", "trial", "file", *table.names])
+    base = Path(root) if root is not None else None
+    for i, obj in enumerate(table.objects):
+        path = Path(table.paths[i])
+        if base is not None:
+            with contextlib.suppress(ValueError):
+                path = path.relative_to(base)
+        vals = ["" if not math.isfinite(v) else repr(float(v)) for v in table.X[i]]
+        w.writerow([obj, table.groups[i], table.trials[i], path.as_posix(), *vals])
+    return buf.getvalue()
+
+
+def provenance(table: FeatureTable) -> str:
+    """One plain sentence: were these objects emulated, real, or is it not recorded?"""
+    n = len(table.emulated)
+    emu = sum(e is True for e in table.emulated)
+    real = sum(e is False for e in table.emulated)
+    if n and emu == n:
+        return (
+            "**The objects are emulated.** Every trial here was recorded on the built-in plant emulator "
+            "(`sim_backend`: Kelvin–Voigt contact, Coulomb friction and a restitution per object, drawn "
+            "from `config/objects.yaml`), not on real objects. The paper's numbers beside ours come from "
+            "20 real objects explored by the HMan robot; they are a reference, not a like-for-like comparison."
+        )
+    if n and real == n:
+        return "All trials were recorded on the robot (metadata `emulated: false`)."
+    return (
+        f"Of {n} trials, {emu} were recorded on the emulator, {real} on the robot and "
+        f"{n - emu - real} do not say; emulated objects are models, not the paper's real objects."
+    )
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return [*out, ""]
+
+
+def format_markdown(rep: Report, table: FeatureTable, images: Sequence[str] = ()) -> str:
+    """report.md: the paper's tables (III, II), its Fig. 6 and appendix numbers beside ours."""
+    L: list[str] = ["# Object recognition report", ""]
+    L += [provenance(table), ""]
+    per = sorted(set(rep.counts.values()))
+    span = f"{per[0]}–{per[-1]}" if len(per) > 1 else (str(per[0]) if per else "0")
+    folds = next(iter(rep.sets.values())).cv.folds if rep.sets else classify.FOLDS
+    L += [
+        f"Data: {rep.n_trials} completed trials of {rep.n_objects} objects ({span} per object)"
+        + (f" in `{rep.folder}`" if rep.folder else "")
+        + (f"; {len(rep.skipped)} file(s) skipped (listed at the end)" if rep.skipped else "")
+        + ". Per-trial features: `features.csv`; every number below: `results.json`.",
+        "",
+        f"Method (the paper's Table IV): Gaussian Naive Bayes, stratified {folds}-fold CV × {rep.repeats} "
+        f"repetitions; GMM with {rep.n_objects} components, diagonal covariances, × {rep.gmm_repeats} seeds, "
+        "scored by NMI (eq. 5). The paper: 4-fold × 100, GMM × 40, 20 objects × 25 trials.",
+        "",
+        "## Table III — the feature sets",
+        "",
+    ]
+    rows = []
+    for name in SET_ORDER:
+        used = rep.sets[name].features if name in rep.sets else list(FEATURE_SETS[name])
+        here = ", ".join(used) if len(used) <= 6 else f"{len(used)} features (`features.csv` columns)"
+        rows.append([name, PAPER_SETS[name], here])
+    L += _md_table(["set", "paper", "here"], rows)
+    L += ["## Fig. 6 — classification and clustering per feature set", ""]
+    rows = []
+    for name, r in rep.sets.items():
+        pa, ps, pn, pns = PAPER.get(name, (None, None, None, None))
+        nmi = _pm(r.gmm.mean, r.gmm.std, ".3f") if r.gmm is not None else "—"
+        rows.append(
+            [
+                name,
+                str(r.n_features),
+                str(r.n_trials),
+                _pm(100 * r.cv.mean, 100 * r.cv.std),
+                _pm(pa, ps, ".2f"),
+                _p(r.p_accuracy) or "—",
+                nmi,
+                _pm(pn, pns, ".3f"),
+                _p(r.p_nmi) or "—",
+            ]
+        )
+    for name, why in rep.unavailable.items():
+        rows.append([name, "", "", f"n/a: {why}", "", "", "", "", ""])
+    L += _md_table(
+        ["set", "#features", "trials", "NB accuracy [%]", "paper [%]", "p vs MP", "NMI", "paper", "p vs MP"],
+        rows,
+    )
+    L += [
+        "p: Welch's t-test on the per-repetition values. The repetitions re-split the same trials, so "
+        "they overstate significance (the paper's do too): read them as a ranking.",
+        "",
+    ]
+    if rep.chi2:
+        rank = {n: i + 1 for i, (n, _) in enumerate(rep.chi2)}
+        top = [n for n, _ in rep.chi2[: classify.CHI2_K]]
+        L += [
+            f"CSSF, χ² top {classify.CHI2_K} on the whole set: {', '.join(top)}. The paper's four "
+            "(their rank here): " + ", ".join(f"{n} ({rank.get(n, '?')})" for n in PAPER_CSSF) + ".",
+            "",
+        ]
+    if rep.subsets:
+        L += ["## Fig. 4 and the appendix — Naive Bayes on combinations of the mechanical properties", ""]
+        rows = [
+            [subset_label(c), _pm(100 * cv.mean, 100 * cv.std), PAPER_SUBSETS.get(tuple(c), "")]
+            for c, cv in rep.subsets
+        ]
+        L += _md_table(["features", "NB accuracy [%]", "paper [%]"], rows)
+    psi = table.columns(["psi"])[:, 0]
+    rows = []
+    for obj, (label, pm, psd) in PAPER_PSI.items():
+        v = psi[(table.y == obj) & np.isfinite(psi)] if len(table.objects) else np.array([])
+        ours = _pm(float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0, ".3f") if v.size else "—"
+        rows.append([label, f"`{obj}`", ours, str(int(v.size)), f"{pm:.3f} ± {psd:.4f}"])
+    L += ["## Table II — estimated coefficient of restitution ψ̂", ""]
+    L += _md_table(["object (paper)", "here", "ψ̂", "trials", "paper ψ̂"], rows)
+    mp = rep.sets.get("MP")
+    if mp is not None:
+        L += ["## MP per object (recall over the CV repetitions; the paper's Fig. 4d)", ""]
+        rows = [
+            [
+                str(k),
+                obj,
+                rep.groups.get(obj, ""),
+                f"{recall:.1f}",
+                ", ".join(f"{o} {p:.1f} %" for o, p in worst),
+            ]
+            for k, obj, recall, worst in recall_rows(mp.cv)
+        ]
+        L += _md_table(["class", "object", "group", "recall [%]", "confused with"], rows)
+    if images:
+        L += ["## Figures", ""] + [f"![{Path(i).stem}]({Path(i).name})" for i in images] + [""]
+    if rep.skipped:
+        L += ["## Skipped files", ""] + [f"* {why}" for _, why in rep.skipped] + [""]
+    return "\n".join(L)
+
+
+def write_report(rep: Report, table: FeatureTable, out_dir: str | Path, *, plots: bool = True) -> list[Path]:
+    """report.md, features.csv, results.json and (with matplotlib) the PNG figures in ``out_dir``."""
+    out = check_writable(out_dir)
+    written: list[Path] = []
+    images = plot(rep, out) if plots else []
+    written += images
+    root = Path(rep.folder) if rep.folder else None
+    for name, text in (
+        ("features.csv", features_csv(table, root)),
+        ("results.json", json.dumps(to_dict(rep), indent=1) + "\n"),
+        ("report.md", format_markdown(rep, table, [p.name for p in images]) + "\n"),
+    ):
+        p = out / name
+        tmp = p.with_name(p.name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, p)  # a reader never sees half a file
         written.append(p)
     return written

@@ -207,3 +207,76 @@ def test_recognise_refuses_a_folder_without_enough_trials(
     assert main(["recognise", str(tmp_path)]) == 2
     assert "need ≥ 2 objects" in capsys.readouterr().err
     assert main(["recognise", str(tmp_path / "missing")]) == 2
+
+
+def test_recognise_out_writes_the_report_folder(
+    tiny: tuple[Path, campaign.CampaignSummary],
+    table: report.FeatureTable,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    out, _ = tiny
+    dest = tmp_path / "report"
+    argv = ["recognise", str(out), "--repeats", "2", "--gmm-repeats", "1", "--no-subsets"]
+    assert main([*argv, "--out", str(dest)]) == 0
+    capsys.readouterr()
+    md = (dest / "report.md").read_text()
+    assert "**The objects are emulated.**" in md and "98.18 ± 0.42" in md  # the paper's beside ours
+    assert "## Table III" in md and "## Table II" in md and "| MP | 4 | 6 | 100.00 ± 0.00 |" in md
+    for png in ("confusion_MP.png", "feature_sets.png"):
+        assert (dest / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"]({png})" in md
+    # features.csv: one row per trial; MP columns equal each recording's closing estimates
+    import csv
+
+    rows = list(csv.DictReader((dest / "features.csv").open()))
+    header = next(csv.reader((dest / "features.csv").open()))
+    assert header[:4] == ["object", "group", "trial", "file"] and tuple(header[4:]) == table.names
+    assert len(rows) == len(OBJECTS) * TRIALS
+    for r in rows:
+        e = load_trial(out / r["file"]).estimates
+        assert (r["object"], r["group"]) in {("steel", "hard"), ("sponge", "soft")}
+        assert float(r["kappa"]) == pytest.approx(e["stiffness"], rel=1e-12)
+        assert float(r["psi"]) == e["restitution"]
+    # results.json is what --json prints
+    assert main([*argv, "--json"]) == 0
+    assert json.loads((dest / "results.json").read_text()) == json.loads(capsys.readouterr().out)
+
+
+def test_recognise_refuses_an_unwritable_report_folder_before_decoding(
+    tiny: tuple[Path, campaign.CampaignSummary], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, _ = tiny
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert main(["recognise", str(out), "--no-cache", "--out", str(blocker / "report")]) == 2
+    err = capsys.readouterr().err
+    assert f"hman recognise: --out {blocker / 'report'}: cannot write the report there" in err
+    assert "decoded" not in err and "Traceback" not in err  # refused before any analysis
+
+
+def test_fit_then_predict_names_each_recordings_object(
+    tiny: tuple[Path, campaign.CampaignSummary],
+    table: report.FeatureTable,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    out, _ = tiny
+    path = tmp_path / "mp.json"
+    assert main(["recognise", "fit", str(out), "-o", str(path)]) == 0
+    assert f"on {len(OBJECTS) * TRIALS} trials of 2 objects" in capsys.readouterr().out
+    saved = json.loads(path.read_text())
+    assert saved["format"] == "hman-recognition-model" and saved["features"] == ["psi", "kappa", "d", "mu"]
+    files = sorted(str(p) for p in out.rglob("*.mcap"))
+    assert main(["recognise", "predict", str(path), *files, "--json"]) == 0
+    preds = json.loads(capsys.readouterr().out)
+    assert [Path(p["file"]).parent.name for p in preds] == [p["object"] for p in preds]
+    for p in preds:
+        assert p["posterior"] > 0.5 and p["runner_up"] == ({"steel", "sponge"} - {p["object"]}).pop()
+    assert main(["recognise", "predict", str(path), files[0]]) == 0
+    assert capsys.readouterr().out.startswith(f"{files[0]}: {Path(files[0]).parent.name} (posterior ")
+    saved["version"] = 7
+    path.write_text(json.dumps(saved))
+    assert main(["recognise", "predict", str(path), files[0]]) == 2
+    assert "model format version 7; this stack reads version 1" in capsys.readouterr().err
+    assert main(["recognise", "fit", str(out), "-o", str(path), "--features", "kappa,hardness"]) == 2
+    assert "--features: unknown feature set or feature hardness" in capsys.readouterr().err
