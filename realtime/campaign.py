@@ -179,6 +179,14 @@ def recorded_status(path: str | Path) -> str | None:
     return None
 
 
+#: A pluggable executor: ``schedule(todo, runner, report)`` runs ``runner`` on every spec of
+#: ``todo`` somewhere, calls ``report(outcome)`` as each finishes (in this process) and returns
+#: True if Ctrl-C stopped it. The local pool is the default; ``realtime.cluster`` has Dask's.
+Scheduler = Callable[
+    [Sequence[TrialSpec], Callable[[TrialSpec], TrialOutcome], Callable[[TrialOutcome], None]], bool
+]
+
+
 def _ignore_sigint() -> None:
     # Ctrl-C reaches the whole process group: the parent decides and stops workers with SIGTERM,
     # which `hman run`'s code path turns into a clean abort that closes the recording.
@@ -208,8 +216,10 @@ def run_campaign(
     jobs: int = 1,
     resume: bool = True,
     on_outcome: Callable[[TrialOutcome, int, int], None] | None = None,
+    scheduler: Scheduler | None = None,
 ) -> CampaignSummary:
-    """Run ``specs`` with ``runner`` in ``jobs`` worker processes (1: in this process).
+    """Run ``specs`` with ``runner`` in ``jobs`` worker processes (1: in this process), or with
+    ``scheduler`` (e.g. :func:`realtime.cluster.dask_scheduler`; ``jobs`` is then unused).
 
     Resumable: a trial whose file exists and closed as completed is skipped. ``on_outcome(o,
     done, total)`` is called as each trial finishes (in completion order). Ctrl-C stops the
@@ -230,7 +240,9 @@ def run_campaign(
         else:
             todo.append(spec)
     interrupted = False
-    if jobs <= 1 or len(todo) <= 1:
+    if scheduler is not None:
+        interrupted = scheduler(todo, runner, report) if todo else False
+    elif jobs <= 1 or len(todo) <= 1:
         for spec in todo:
             try:
                 o = runner(spec)

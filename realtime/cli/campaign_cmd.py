@@ -37,6 +37,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="campaign seed (default: %(default)s)")
     p.add_argument("--config", metavar="YAML", help="config file (default: config/hman.yaml)")
     p.add_argument("--no-resume", action="store_true", help="re-record trials that are already there")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the trials on a Dask distributed cluster (e.g. tcp://lab-pc1:8786) instead of --jobs "
+        "local processes; OUT and --config must be at the same paths on every worker (docs/recognition.md)",
+    )
     p.set_defaults(func=run)
 
 
@@ -106,6 +112,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     objects = object_list(args.objects)
     out = Path(args.out)
+    if args.scheduler:  # workers resolve paths themselves: give them the same absolute ones
+        out = out.resolve()
+        args.config = str(Path(args.config).resolve()) if args.config else None
     specs = campaign.plan(
         out,
         objects,
@@ -117,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
     )
     load(args, run_cmd.overrides_from(args))  # a bad config or override fails here, not in every worker
     print(
-        f"hman campaign: {len(objects)} objects × {args.trials} trials → {out}/ with {args.jobs} worker(s)"
+        f"hman campaign: {len(objects)} objects × {args.trials} trials → {out}/ with "
+        + (f"the Dask cluster at {args.scheduler}" if args.scheduler else f"{args.jobs} worker(s)")
         + (f", indentation {args.indentation_s:g} s" if args.indentation_s is not None else "")
         + (f", sliding {args.sliding_s:g} s" if args.sliding_s is not None else ""),
         flush=True,
@@ -127,9 +137,28 @@ def run(args: argparse.Namespace) -> int:
         if o.status != "skipped":
             print(o.line(done, total), flush=True)
 
-    summary = campaign.run_campaign(
-        specs, run_one, jobs=args.jobs, resume=not args.no_resume, on_outcome=progress
-    )
+    scheduler = None
+    if args.scheduler:
+        from .. import cluster
+
+        try:  # connect now: an unreachable scheduler is one line, before anything is planned to run
+            client = cluster.connect(args.scheduler)
+        except cluster.ClusterError as exc:
+            print(f"hman campaign: {exc}", file=sys.stderr)
+            return 2
+        scheduler = cluster.dask_scheduler(args.scheduler, client)
+    try:
+        summary = campaign.run_campaign(
+            specs,
+            run_one,
+            jobs=args.jobs,
+            resume=not args.no_resume,
+            on_outcome=progress,
+            scheduler=scheduler,
+        )
+    finally:
+        if scheduler is not None:
+            client.close()
     for line in summary.lines():
         print(line)
     if summary.interrupted:
