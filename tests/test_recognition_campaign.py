@@ -280,3 +280,30 @@ def test_fit_then_predict_names_each_recordings_object(
     assert "model format version 7; this stack reads version 1" in capsys.readouterr().err
     assert main(["recognise", "fit", str(out), "-o", str(path), "--features", "kappa,hardness"]) == 2
     assert "--features: unknown feature set or feature hardness" in capsys.readouterr().err
+
+
+def test_hman_run_model_ends_the_trial_with_the_prediction_recorded(
+    tiny: tuple[Path, campaign.CampaignSummary],
+    table: report.FeatureTable,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    out, _ = tiny
+    mp, sf = tmp_path / "mp.json", tmp_path / "sf.json"
+    assert main(["recognise", "fit", str(out), "-o", str(mp)]) == 0
+    assert main(["recognise", "fit", str(out), "-o", str(sf), "--features", "SF"]) == 0
+    capsys.readouterr()
+    spec = campaign.plan(out, OBJECTS, TRIALS, seed=11, **SHORT)[1]  # sponge t00
+    argv = spec.run_argv()
+    rec_path = tmp_path / "run.mcap"
+    argv[argv.index("--record") + 1] = str(rec_path)
+    # a model the run cannot evaluate is refused before the robot moves (no file)
+    assert main(["run", *argv, "--model", str(sf)]) == 1
+    assert "a run predicts from its estimates" in capsys.readouterr().err and not rec_path.exists()
+    assert main(["run", *argv, "--model", str(mp)]) == 0
+    printed = capsys.readouterr().out
+    line = next(ln for ln in printed.splitlines() if ln.startswith("recognition: "))
+    assert line.startswith("recognition: predicted sponge (posterior ") and "runner-up steel" in line
+    events = [e for e in load(rec_path).events if e.get("action") == "recognition"]
+    assert [e["what"] for e in events] == [line.removeprefix("recognition: ")]
+    assert load_trial(rec_path).phases == load_trial(spec.path).phases  # not taken for a phase

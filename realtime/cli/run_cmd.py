@@ -20,6 +20,8 @@ from .common import Target, add_bus_args, load, target
 
 if TYPE_CHECKING:
     # The recorder (and the recording format under it) is imported when a run records.
+    from recognition.model import Model
+
     from ..recorder import Recorder, RecorderReport
 
 
@@ -48,6 +50,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="MCAP file to record the trial to (default: recordings/<object>-<UTC time>.mcap)",
     )
     rec.add_argument("--no-record", action="store_true", help="do not record the trial")
+    p.add_argument(
+        "--model",
+        metavar="MODEL",
+        help="end the trial with the object a `hman recognise fit` model predicts from its estimates "
+        "(printed and recorded as an event); MP features only",
+    )
     p.add_argument(
         "--progress",
         type=float,
@@ -175,6 +183,7 @@ class TrialRun:
     recording: RecorderReport | None
     path: Path | None
     truth: dict[str, float] | None = None  # the emulated object's drawn properties (emulator only)
+    prediction: str = ""  # with a model: the predicted object, posterior and runner-up (one line)
 
 
 #: estimate name → SurfaceParams field of the emulated object (rest_force depends on the pose)
@@ -201,10 +210,12 @@ def run_trial(
     *,
     status: TextIO | None = None,
     say: Callable[[str], None] | None = print,
+    model: Model | None = None,
 ) -> TrialRun:
     """One trial exactly as ``hman run`` makes it (target, recorder, set-up, trial, shut-down,
     closing the recording); ``hman campaign`` workers call it too. ``status``: the live status
-    line's stream (a terminal), ``say``: the progress lines. Raises :class:`RunError`."""
+    line's stream (a terminal), ``say``: the progress lines; ``model``: predict the object at the
+    end (recorded as an event before the file closes). Raises :class:`RunError`."""
     with sigterm_as_interrupt() as sig, target(args, cfg) as tgt:
         if say is not None:
             say(
@@ -235,6 +246,7 @@ def run_trial(
                         raise RunError(f"recorder: {exc}") from None
                 result = trial.run()
                 wall = time.perf_counter() - t0
+                prediction = predict_event(model, result, trial.ctx.events) if model is not None else ""
                 if sig["terminated"] and result.reason.startswith("interrupted"):
                     result.reason = "interrupted (SIGTERM)"
                 if recorder is not None:
@@ -242,7 +254,43 @@ def run_trial(
             # the robot is shut down first; then the recording is closed
             if recorder is not None:
                 rec_report = recorder.finish(result)
-    return TrialRun(result, wall, rec_report, path, emulated_truth(tgt))
+    return TrialRun(result, wall, rec_report, path, emulated_truth(tgt), prediction)
+
+
+def load_model(path: str) -> Model:
+    """A ``hman recognise fit`` model whose features a trial's closing estimates give (MP);
+    RunError (one line) otherwise — before the robot moves."""
+    from recognition import model as rmodel
+
+    try:
+        m = rmodel.load(path)
+    except rmodel.ModelError as exc:
+        raise RunError(f"--model {exc}") from None
+    other = [f for f in m.features if f not in rmodel.MP_ESTIMATES]
+    if other:
+        raise RunError(
+            f"--model {path}: uses {', '.join(other)}; a run predicts from its estimates "
+            f"({', '.join(rmodel.MP_ESTIMATES)}): fit with --features MP, or use `hman recognise predict` on the recording"
+        )
+    return m
+
+
+def predict_event(model: Model, result: TrialResult, events: list[tuple[float, str, str]]) -> str:
+    """The prediction line from the closing estimates, appended to the trial's events (so the
+    recorder writes it to /hman/events, source action, action ``recognition``)."""
+    from recognition.model import ModelError, mp_from_estimates
+
+    est = dict(result.estimates)
+    r = result.restitution
+    if r is None or not r.ok:  # as recognition.dataset: a tap without a valid ψ̂ gives none
+        est.pop("restitution", None)
+    try:
+        line = "predicted " + model.predict(mp_from_estimates(est)).line()
+    except ModelError as exc:
+        line = f"no prediction: {exc}"
+    t = float(result.series["t"][-1]) if len(result.series) else 0.0
+    events.append((t, "recognition", line))
+    return line
 
 
 def run(args: argparse.Namespace) -> int:
@@ -255,12 +303,17 @@ def run(args: argparse.Namespace) -> int:
         # The live status line (rewritten in place with \r) is for a terminal; piped into a
         # log or a test it is noise, and I/O on the loop (--progress is the scripts' option).
         status = sys.stdout if sys.stdout.isatty() else None
-        done = run_trial(args, cfg, actions, status=status, say=lambda line: print(line, flush=True))
+        model = load_model(args.model) if args.model else None
+        done = run_trial(
+            args, cfg, actions, status=status, say=lambda line: print(line, flush=True), model=model
+        )
     except RunError as exc:
         print(f"hman run: {exc}", file=sys.stderr)
         return 1
     result, rec_report = done.result, done.recording
     report(result, done.wall_s, done.truth)
+    if done.prediction:
+        print(f"recognition: {done.prediction}")
     if rec_report is not None:
         print(rec_report.line())
         for w in rec_report.warnings():
