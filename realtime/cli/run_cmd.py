@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     # The recorder (and the recording format under it) is imported when a run records.
     from recognition.model import Model
 
+    from ..live import LiveView
     from ..recorder import Recorder, RecorderReport
 
 
@@ -55,6 +56,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="MODEL",
         help="end the trial with the object a `hman recognise fit` model predicts from its estimates "
         "(printed and recorded as an event); MP features only",
+    )
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="serve the trial to Foxglove over WebSocket while it runs (decimated, off the loop's path)",
+    )
+    p.add_argument(
+        "--live-port", type=int, default=8765, metavar="N", help="live view port (default: %(default)s)"
+    )
+    p.add_argument(
+        "--live-host", default="127.0.0.1", help="live view address (default: %(default)s; no authentication)"
     )
     p.add_argument(
         "--progress",
@@ -211,11 +223,13 @@ def run_trial(
     status: TextIO | None = None,
     say: Callable[[str], None] | None = print,
     model: Model | None = None,
+    live: LiveView | None = None,
 ) -> TrialRun:
     """One trial exactly as ``hman run`` makes it (target, recorder, set-up, trial, shut-down,
     closing the recording); ``hman campaign`` workers call it too. ``status``: the live status
     line's stream (a terminal), ``say``: the progress lines; ``model``: predict the object at the
-    end (recorded as an event before the file closes). Raises :class:`RunError`."""
+    end (recorded as an event before the file closes); ``live``: a started live view fed every
+    cycle. Raises :class:`RunError`."""
     with sigterm_as_interrupt() as sig, target(args, cfg) as tgt:
         if say is not None:
             say(
@@ -234,6 +248,10 @@ def run_trial(
                 robot.setup()
                 t0 = time.perf_counter()
                 on_cycle = recorder.on_cycle if recorder is not None else None
+                if live is not None:
+                    from ..live import chain
+
+                    on_cycle = chain(on_cycle, live.on_cycle)
                 if args.progress:
                     on_cycle = with_progress(on_cycle, args.progress)
                 trial = Trial(robot, cfg, actions, pace=args.pace, status=status, on_cycle=on_cycle)
@@ -255,6 +273,24 @@ def run_trial(
             if recorder is not None:
                 rec_report = recorder.finish(result)
     return TrialRun(result, wall, rec_report, path, emulated_truth(tgt), prediction)
+
+
+@contextlib.contextmanager
+def start_live(args: argparse.Namespace, cfg: HManConfig) -> Iterator[LiveView | None]:
+    """With ``--live``: the Foxglove live view, serving before the robot moves; RunError if not."""
+    if not args.live:
+        yield None
+        return
+    from ..live import LiveError, LiveView
+    from ..record import COLUMNS
+
+    try:
+        view = LiveView(COLUMNS, port=args.live_port, host=args.live_host, period_s=cfg.period_s)
+    except LiveError as exc:
+        raise RunError(str(exc)) from None
+    print(f"hman run: live view on ws://{args.live_host}:{view.port} (Foxglove: open connection)", flush=True)
+    with view:
+        yield view
 
 
 def load_model(path: str) -> Model:
@@ -304,9 +340,16 @@ def run(args: argparse.Namespace) -> int:
         # log or a test it is noise, and I/O on the loop (--progress is the scripts' option).
         status = sys.stdout if sys.stdout.isatty() else None
         model = load_model(args.model) if args.model else None
-        done = run_trial(
-            args, cfg, actions, status=status, say=lambda line: print(line, flush=True), model=model
-        )
+        with start_live(args, cfg) as live:
+            done = run_trial(
+                args,
+                cfg,
+                actions,
+                status=status,
+                say=lambda line: print(line, flush=True),
+                model=model,
+                live=live,
+            )
     except RunError as exc:
         print(f"hman run: {exc}", file=sys.stderr)
         return 1
