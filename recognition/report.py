@@ -758,18 +758,27 @@ def format_markdown(rep: Report, table: FeatureTable, images: Sequence[str] = ()
             for k, obj, recall, worst in recall_rows(mp.cv)
         ]
         L += _md_table(["class", "object", "group", "recall [%]", "confused with"], rows)
-    if images:
-        L += ["## Figures", ""] + [f"![{Path(i).stem}]({Path(i).name})" for i in images] + [""]
+    L += ["## Figures", ""]
+    L += [f"![{Path(i).stem}]({Path(i).name})" for i in images] or [
+        "None: matplotlib (the `plot` extra) is not installed."
+    ]
+    L += [""]
     if rep.skipped:
         L += ["## Skipped files", ""] + [f"* {why}" for _, why in rep.skipped] + [""]
     return "\n".join(L)
 
 
 def write_report(rep: Report, table: FeatureTable, out_dir: str | Path, *, plots: bool = True) -> list[Path]:
-    """report.md, features.csv, results.json and (with matplotlib) the PNG figures in ``out_dir``."""
+    """report.md, features.csv, results.json and (with matplotlib) the PNG figures in ``out_dir``;
+    without matplotlib (the ``plot`` extra) the figures are left out and report.md says so."""
     out = check_writable(out_dir)
     written: list[Path] = []
-    images = plot(rep, out) if plots else []
+    images: list[Path] = []
+    if plots:
+        try:
+            images = plot(rep, out)
+        except ImportError:  # the tables and the CSV do not need matplotlib
+            images = []
     written += images
     root = Path(rep.folder) if rep.folder else None
     for name, text in (
