@@ -216,6 +216,12 @@ def settings_mismatch(spec: TrialSpec, path: Path, durations: Mapping[str, float
     got = recorded_settings(path)
     diff = [f"{k} {got[k]} (this campaign: {v})" for k, v in want.items() if k in got and got[k] != v]
     return ", ".join(diff)
+#: A pluggable executor: ``schedule(todo, runner, report)`` runs ``runner`` on every spec of
+#: ``todo`` somewhere, calls ``report(outcome)`` as each finishes (in this process) and returns
+#: True if Ctrl-C stopped it. The local pool is the default; ``realtime.cluster`` has Dask's.
+Scheduler = Callable[
+    [Sequence[TrialSpec], Callable[[TrialSpec], TrialOutcome], Callable[[TrialOutcome], None]], bool
+]
 
 
 def _ignore_sigint() -> None:
@@ -248,8 +254,10 @@ def run_campaign(
     resume: bool = True,
     on_outcome: Callable[[TrialOutcome, int, int], None] | None = None,
     durations: Mapping[str, float] | None = None,
+    scheduler: Scheduler | None = None,
 ) -> CampaignSummary:
-    """Run ``specs`` with ``runner`` in ``jobs`` worker processes (1: in this process).
+    """Run ``specs`` with ``runner`` in ``jobs`` worker processes (1: in this process), or with
+    ``scheduler`` (e.g. :func:`realtime.cluster.dask_scheduler`; ``jobs`` is then unused).
 
     Resumable: a trial whose file exists and closed as completed is skipped; if it was recorded
     with another seed, actions or (``durations``: the effective ``indentation_s``/``sliding_s``)
@@ -282,7 +290,9 @@ def run_campaign(
     for spec in done:
         report(TrialOutcome(spec, "skipped", "already recorded"))
     interrupted = False
-    if jobs <= 1 or len(todo) <= 1:
+    if scheduler is not None:
+        interrupted = scheduler(todo, runner, report) if todo else False
+    elif jobs <= 1 or len(todo) <= 1:
         for spec in todo:
             try:
                 o = runner(spec)

@@ -483,6 +483,21 @@ def members(t: Topic) -> tuple[Member, ...]:
     )
 
 
+def row_json_schema(t: Topic) -> dict[str, Any]:
+    """The JSON Schema of one cycle of a per-cycle topic as a single JSON message (``timestamp``,
+    ``cycle``, then its fields): what the live view sends, one row at a time, where the file
+    batches the same fields into CDR arrays."""
+    if not t.per_cycle:
+        raise ValueError(f"{t.topic} is not a per-cycle topic")
+    props: dict[str, Any] = {
+        "timestamp": {**TIME_SCHEMA, "description": _TIMESTAMP_DOC},
+        "cycle": {"type": "integer", "description": "cycle number (timestamp / period)"},
+    }
+    for f in t.fields:
+        props[f.name] = {**_kind_schema(f.kind), "description": f"{f.doc}{f' [{f.unit}]' if f.unit else ''}"}
+    return _object(t.schema_name, t.doc, props, list(props))
+
+
 def json_schema(t: Topic) -> dict[str, Any]:
     """The JSON Schema of a JSON topic ``t``."""
     if t.extra_schema is None:
