@@ -71,7 +71,7 @@ def test_a_foxglove_client_sees_the_topics_subscribes_and_receives_a_message() -
     assert info["name"] == "hman"
     assert set(chans) == {t.topic for t in CYCLE_TOPICS}
     w = chans["/hman/wrench"]
-    assert w["encoding"] == "json" and w["schemaName"] == "hman.Wrench"
+    assert w["encoding"] == "json" and w["schemaName"] == "hman/msg/Wrench"
     schema = json.loads(w["schema"])
     assert "force_normal" in schema["properties"] and "force_fresh" not in schema["properties"]  # derived
     assert sub_id == 7 and opcode == 1

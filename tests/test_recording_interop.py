@@ -1,6 +1,7 @@
-"""Recordings open in readers no one here wrote: the `mcap` Python package's indexed API and the
-TypeScript reader `@mcap/core` (tests/mcap_ts/read_recording.js, run when node is present; its
-packages are installed with npm into tests/mcap_ts/node_modules on first use)."""
+"""Recordings open in readers no one here wrote: the `mcap` Python package's indexed API, the ROS 2
+CDR decoder of `mcap-ros2-support` (its own ros2msg parser and CDR reader), and the TypeScript
+reader `@mcap/core` (tests/mcap_ts/read_recording.js, run when node is present; its packages are
+installed with npm into tests/mcap_ts/node_modules on first use)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 from mcap.reader import make_reader
 from recorded import record_tap
 
-from recognition.recording import TOPICS, load
+from recognition.recording import CYCLE_TOPICS, TOPICS, load
 
 TS = Path(__file__).resolve().parent / "mcap_ts"
 
@@ -46,6 +47,36 @@ def test_python_mcap_indexed_reader(recording: Path) -> None:
         assert sum(counts.values()) == summary.statistics.message_count
         assert {m.name for m in reader.iter_metadata()} >= {"hman.trial", "hman.status"}
         assert {a.name for a in reader.iter_attachments()} >= {"config/hman.yaml", "hman.resolved.json"}
+
+
+def test_ros2_cdr_decoder_reads_every_per_cycle_field_as_our_reader_does(recording: Path) -> None:
+    """mcap-ros2-support parses our ros2msg schemas and decodes the CDR batches by itself; every
+    per-cycle field, cycle by cycle, equals what recognition.recording.load returns (bit for bit,
+    NaN where NaN). A schema name ROS 2 tools refuse (it once was ``hman.Wrench``) fails here."""
+    import numpy as np
+    from mcap_ros2.decoder import DecoderFactory
+
+    rec = load(recording)
+    got: dict[str, dict[int, dict[str, float]]] = {t.topic: {} for t in CYCLE_TOPICS}
+    with recording.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, channel, _message, msg in reader.iter_decoded_messages(topics=list(got)):
+            for t in CYCLE_TOPICS:
+                if t.topic != channel.topic:
+                    continue
+                for k in range(len(msg.t)):
+                    got[t.topic][msg.first_cycle + k] = {f.name: getattr(msg, f.name)[k] for f in t.fields}
+    cycles = rec["cycle"].astype(int).tolist()
+    for t in CYCLE_TOPICS:
+        assert sorted(got[t.topic]) == cycles, t.topic
+        for f in t.fields:
+            if f.kind == "string":  # the action's name: the reader keeps its index in the sequence
+                names = [rec.sequence[int(a)] if a >= 0 else "" for a in rec["action"]]
+                assert [got[t.topic][c][f.name] for c in cycles] == names, f"{t.topic}.{f.name}"
+                continue
+            theirs = np.array([float(got[t.topic][c][f.name]) for c in cycles])
+            ours = np.asarray(rec[f.column or f.name], dtype=float)
+            assert np.array_equal(theirs, ours, equal_nan=True), f"{t.topic}.{f.name}"
 
 
 def _node_ready() -> str | None:

@@ -96,7 +96,7 @@ def _f(name: str, column: str | None, unit: str, doc: str, kind: Kind = "number"
 
 ROBOT_STATE = Topic(
     "/hman/robot_state",
-    "hman.RobotState",
+    "hman/msg/RobotState",  # a ROS 2 type name (package/msg/Type): the CDR schema is ros2msg
     "Measured finger state (finger frame) and motor space, one per cycle.",
     (
         _f("x_normal", "x_n", "m", "finger position x⊥ (+ into the object)"),
@@ -131,7 +131,7 @@ ROBOT_STATE = Topic(
 
 WRENCH = Topic(
     "/hman/wrench",
-    "hman.Wrench",
+    "hman/msg/Wrench",  # a ROS 2 type name (package/msg/Type): the CDR schema is ros2msg
     "Measured wrench: the raw (biased) sensor-frame sample and the contact force in the finger frame.",
     (
         _f("fx", "fx", "N", "sensor-frame force x (null if no sample arrived this cycle)"),
@@ -156,7 +156,7 @@ WRENCH = Topic(
 
 COMMAND = Topic(
     "/hman/command",
-    "hman.Command",
+    "hman/msg/Command",  # a ROS 2 type name (package/msg/Type): the CDR schema is ros2msg
     "The controller's output u = ι + φ (applied, after the drives' quantisation) and its reference.",
     (
         _f(
@@ -192,7 +192,7 @@ COMMAND = Topic(
 
 DEKF = Topic(
     "/hman/dekf",
-    "hman.DekfEstimate",
+    "hman/msg/DekfEstimate",  # a ROS 2 type name (package/msg/Type): the CDR schema is ros2msg
     "Dual EKF output after this cycle's step: ξ̂ = [x⊥, ẋ⊥, x∥, ẋ∥, μ], θ̂ = [F0, κ, d], covariance diagonals.",
     (
         _f("x_normal", "xh_n", "m", "ξ̂: x̂⊥"),
@@ -236,7 +236,7 @@ DEKF = Topic(
 
 TIMING = Topic(
     "/hman/timing",
-    "hman.CycleTiming",
+    "hman/msg/CycleTiming",  # a ROS 2 type name (package/msg/Type): the CDR schema is ros2msg
     "Per-cycle timing of the loop.",
     (
         _f("wall", "wall", "s", "wall-clock time of the cycle's wake-up, since the Unix epoch (the message's log time is its first)"),
@@ -307,7 +307,7 @@ _QUANTILES = {
 
 CAN_FRAME = Topic(
     "/hman/can",
-    "hman.CanFrames",
+    "hman/msg/CanFrames",  # a ROS 2 type name (package/msg/Type): the CDR schema is ros2msg
     "Every cyclic CAN frame both ways, as the master sent or received them, in order (SYNC, force "
     "request, TPDOs and force data received, RPDOs), batched like the per-cycle topics: frame i of a "
     "message is cycle[i], time[i], id[i], rx[i], dlc[i] and data[8i : 8i + dlc[i]]. The frames sent "

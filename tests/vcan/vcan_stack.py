@@ -7,8 +7,6 @@ nothing here sleeps or measures wall-clock time.
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import re
 import select
@@ -411,23 +409,26 @@ def check_mcap(path: Path) -> dict[str, int]:
 
 
 def recorded_fz(path: Path) -> tuple[list[tuple[int | None, float]], str]:
-    """(cycle, Fz in N) of every message on the recording's wrench topic, in log order, and
-    the topics seen (for messages).
+    """(cycle, Fz in N) of every sample on the recording's wrench topic, in cycle order, and the
+    topics seen (for messages).
 
-    Reads the JSON-encoded topic whose name contains "wrench" (docs/recording.md:
-    ``/hman/wrench``, fields ``cycle`` and ``fz``, null when no sample arrived). An empty list
-    means there is no such topic.
+    Decoded with mcap-ros2-support (a ROS 2 CDR decoder no one here wrote) from the topic whose
+    name contains "wrench" (docs/recording.md: ``/hman/wrench``, CDR batches with ``first_cycle``
+    and an ``fz`` array, NaN where no sample arrived). An empty list means there is no such topic.
     """
     from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
     values: list[tuple[int | None, float]] = []
     seen: set[str] = set()
     with open(path, "rb") as f:
-        for _schema, channel, msg in make_reader(f).iter_messages(log_time_order=True):
-            seen.add(f"{channel.topic} ({channel.message_encoding})")
-            if "wrench" not in channel.topic.lower() or channel.message_encoding != "json":
-                continue
-            obj = json.loads(msg.data)
-            fz = obj.get("fz")
-            values.append((obj.get("cycle"), math.nan if fz is None else float(fz)))
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        channels = summary.channels.values() if summary is not None else ()
+        seen = {f"{c.topic} ({c.message_encoding})" for c in channels}
+        wrench = [c.topic for c in channels if "wrench" in c.topic.lower() and c.message_encoding == "cdr"]
+        if wrench:
+            for _schema, _channel, _message, msg in reader.iter_decoded_messages(topics=wrench):
+                values += [(msg.first_cycle + k, float(fz)) for k, fz in enumerate(msg.fz)]
+    values.sort(key=lambda v: v[0])
     return values, ", ".join(sorted(seen))
