@@ -96,6 +96,22 @@ class DriveLost(RuntimeError):
 Handler = Callable[[int, bytes, float], None]
 
 
+#: A synchronous RPDO's payload from (target torque ‰, controlword) of its drive.
+RpdoPacker = Callable[[int, int], bytes]
+
+
+def _rpdo_packer(codec: PdoCodec) -> RpdoPacker:
+    """The payload builder of one synchronous RPDO mapping, chosen once instead of a dict and a
+    generator per frame: the master's cyclic RPDOs carry the target torque and/or the
+    controlword (any other mapped object has no cyclic value: KeyError, as before)."""
+    pack, names = codec.pack, codec.names
+    if names == ("target_torque",):
+        return lambda pm, cw: pack(pm)
+    if names == ("controlword",):
+        return lambda pm, cw: pack(cw)
+    return lambda pm, cw: pack(*[{"target_torque": pm, "controlword": cw}[n] for n in names])
+
+
 class HMan:
     """The HMan robot (or its emulator) on a CAN bus."""
 
@@ -147,7 +163,7 @@ class HMan:
         self._sync_tpdo_ids: set[int] = set()
         self._got: set[int] = set()  # sync TPDO ids received this cycle
         self._wrench: Wrench | None = None
-        self._rpdo_sync: list[tuple[can.Message, PdoCodec, int]] = []
+        self._rpdo_sync: list[tuple[can.Message, RpdoPacker, int]] = []
         self._rpdo_event: list[tuple[int, PdoCodec, int]] = []
         # latest per-drive values by object name
         self._values: list[dict[str, int]] = [
@@ -164,7 +180,7 @@ class HMan:
                         self._sync_tpdo_ids.add(cob)
                 elif pdo.transmission == "sync":
                     msg = can.Message(arbitration_id=cob, data=bytes(codec.size), is_extended_id=False)
-                    self._rpdo_sync.append((msg, codec, d))
+                    self._rpdo_sync.append((msg, _rpdo_packer(codec), d))
                 else:
                     self._rpdo_event.append((cob, codec, d))
         # One table of handlers keyed by CAN id, built from canids.master_receive_table: the
@@ -386,8 +402,7 @@ class HMan:
                 if len(data) != size:
                     self._bad_length(cid, len(data), size, role.what)
                     return
-                for name, v in zip(names, unpack(data), strict=True):
-                    vals[name] = v
+                vals.update(zip(names, unpack(data), strict=True))
                 got.add(cid)
 
             return tpdo
@@ -460,9 +475,13 @@ class HMan:
             vn = vt = 0.0
         self._prev_x = (xn, xt)
         w = self._wrench
-        fs = self.cfg.force_sensor
-        fn = w.axis(fs.normal_axis) if w is not None else self._last_force[0] if self.cycle else 0.0
-        ft = w.axis(fs.tangential_axis) if w is not None else self._last_force[1] if self.cycle else 0.0
+        if w is not None:
+            fs = self.cfg.force_sensor
+            fn, ft = w.axis(fs.normal_axis), w.axis(fs.tangential_axis)
+        elif self.cycle:
+            fn, ft = self._last_force
+        else:
+            fn = ft = 0.0
         self._last_force = (fn, ft)
         st = RobotState(
             cycle=self.cycle,
@@ -500,20 +519,21 @@ class HMan:
         quantisation (‰ of rated torque) and clipping at 0x6072, which the estimator should use."""
         t1, t2 = self.kin.forces_to_torques(cmd.u_normal, cmd.u_tangential)
         lim = self._max_pm
-        pm = []
-        for t, rated in zip((t1, t2), self._rated, strict=True):
-            p = torque_to_permille(t, rated)
-            pm.append(lim if p > lim else -lim if p < -lim else p)
-        for msg, codec, d in self._rpdo_sync:
-            vals = {"target_torque": pm[d], "controlword": self._controlword[d]}
-            msg.data = bytearray(codec.pack(*(vals[n] for n in codec.names)))
-            self.bus.send(msg)
-            if self.frame_hook is not None:
-                self.frame_hook(time.time(), msg.arbitration_id, bytes(msg.data), False)
-        self.stats.frames_tx += len(self._rpdo_sync)
-        un, ut = self.kin.torques_to_forces(
-            permille_to_torque(pm[0], self._rated[0]), permille_to_torque(pm[1], self._rated[1])
+        r1, r2 = self._rated
+        p1, p2 = torque_to_permille(t1, r1), torque_to_permille(t2, r2)
+        pm = (
+            lim if p1 > lim else -lim if p1 < -lim else p1,
+            lim if p2 > lim else -lim if p2 < -lim else p2,
         )
+        cw = self._controlword
+        send, hook = self.bus.send, self.frame_hook
+        for msg, pack, d in self._rpdo_sync:
+            msg.data = bytearray(pack(pm[d], cw[d]))
+            send(msg)
+            if hook is not None:
+                hook(time.time(), msg.arbitration_id, bytes(msg.data), False)
+        self.stats.frames_tx += len(self._rpdo_sync)
+        un, ut = self.kin.torques_to_forces(permille_to_torque(pm[0], r1), permille_to_torque(pm[1], r2))
         return Command(un, ut)
 
     def resume_supervision(self, max_frames: int = 100_000) -> int:

@@ -222,6 +222,34 @@ def test_emulated_noise_matches_the_plants_force_noise_and_overload_saturates() 
     assert max(abs(g) for g in sg) == ft.GAUGE_LIMIT
 
 
+def test_gauges_drawn_in_blocks_equal_the_per_sample_formula() -> None:
+    """The board draws its noise in blocks and sums in plain Python; the reference here is the
+    formula in numpy, one sample at a time from its own generator with the same seed:
+    G·diag(σ)·z + f⊥ G[:, z] + f∥ G[:, x] + offset, rounded, clipped (FS: normal +z, tangential +x)."""
+    board, _ = emulated()
+    g = np.linalg.inv(emulated_calibration().si)
+    sigma = np.array([CFG.plant.force_noise_std_n] * 3 + [CFG.plant.torque_noise_std_nm] * 3)
+    offset = g @ np.array([*CFG.plant.sensor_bias_n, 0.0, 0.0, 0.0])
+    rng = np.random.default_rng(1)
+    forces = np.random.default_rng(2).uniform(-60.0, 60.0, (2500, 2))  # > 2 blocks, some saturate
+    saturated = 0
+    for fn, ftan in forces.tolist():
+        sg = (g * sigma) @ rng.standard_normal(6)
+        sg += fn * g[:, 2] + ftan * g[:, 0] + offset
+        want = [min(ft.GAUGE_LIMIT, max(-ft.GAUGE_LIMIT, round(v))) for v in sg.tolist()]
+        assert board.gauges(fn, ftan) == want
+        saturated += ft.GAUGE_LIMIT in map(abs, want)
+    assert saturated > 0  # the clipping was exercised
+
+
+def test_a_new_offset_reaches_the_gauges() -> None:
+    board, _ = emulated()
+    before = board.gauges(0.0, 0.0)
+    board.offset = board.offset + np.array([0, 0, 0, 1000.0, 0, 0])
+    after = board.gauges(0.0, 0.0)
+    assert 900 < after[3] - before[3] < 1100  # 1000 counts, plus two samples' noise
+
+
 # ------------------------------------------------------------------ through the robot
 @pytest.fixture
 def robot_emu():  # type: ignore[no-untyped-def]

@@ -319,8 +319,11 @@ class Wrench:
 
     def axis(self, name: str) -> float:
         """The force along a signed sensor axis such as ``"+z"`` or ``"-x"``."""
-        value = {"x": self.fx, "y": self.fy, "z": self.fz}[name[1]]
+        value = getattr(self, _AXIS_FIELDS[name[1]])
         return value if name[0] == "+" else -value
+
+
+_AXIS_FIELDS = {"x": "fx", "y": "fy", "z": "fz"}
 
 
 class Calibration:
@@ -358,5 +361,5 @@ class Calibration:
 
     def wrench(self, sg: tuple[int, ...], bias: np.ndarray, status: int = 0, sample: int = 0) -> Wrench:
         """``C · (sg − bias)`` in N and N·m."""
-        v = (self.si @ (np.asarray(sg, dtype=float) - bias)).tolist()
+        v = (self.si @ np.subtract(sg, bias)).tolist()  # sg converted to float64 by the ufunc
         return Wrench(v[0], v[1], v[2], v[3], v[4], v[5], status, sample)

@@ -38,14 +38,14 @@ STAGES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
         "sim_backend.nodes.drive:EmulatedDrive",
         ("handle_frame", "on_sync", "set_feedback", "poll"),
     ),
-    ("emulated force sensor", "sim_backend.nodes.netft:EmulatedNetFt", ("on_request",)),
+    ("emulated force sensor", "sim_backend.nodes.netft:EmulatedNetFt", ("on_frame",)),
     ("emulator dispatch", "sim_backend.emulator:Emulator", ("handle", "poll")),
     ("bus/codecs (master)", "hman_driver.robot:HMan", ("sync", "read", "write")),
     ("estimator", "estimation.dekf:DualEKF", ("step",)),
     ("estimator", "estimation.restitution:RestitutionEstimator", ("update",)),
     ("controller + actions", "realtime.controller:InteractionController", ("__call__",)),
     ("supervisor", "realtime.supervisor:Supervisor", ("check",)),
-    ("recorder (loop side)", "realtime.recorder.handoff:Recorder", ("on_cycle", "on_frame")),
+    ("recorder (loop side)", "recognition.recording.recorder:Recorder", ("on_cycle", "on_frame")),
 )
 LOOP_REST = "loop (trial.py, pacing, timing)"
 

@@ -67,6 +67,7 @@ EMULATED_UNITS = (2, 4)  # N, N·mm
 _MATRIX_SEED = 9610  # fixed: every emulator run has the same calibration
 # Diagnostic ADC: the manual gives no scaling; fixed mid-range raw values, emulated.
 _ADC = {0: 0x8000, 2: 0x6000, 3: 0x9000, 4: 0x8000, 5: 0x0010}
+NOISE_BLOCK = 1024  # gauge-noise samples drawn from the generator at once (EmulatedNetFt.gauges)
 
 
 def emulated_compliance() -> np.ndarray:
@@ -126,6 +127,11 @@ class EmulatedNetFt:
         (i_n, s_n), (i_t, s_t) = self._axes
         self._normal_gauges = s_n * self._to_gauges[:, i_n]
         self._tangential_gauges = s_t * self._to_gauges[:, i_t]
+        self._normal_list = self._normal_gauges.tolist()  # the hot path's plain-float copies
+        self._tangential_list = self._tangential_gauges.tolist()
+        self._noise_rows: list[list[float]] = []
+        self._noise_at = 0
+        self._ids: tuple[int, dict[int, int]] = (-1, {})  # (base, reply id by opcode), see _reply_ids
         self.slot = 0  # active calibration: 0 after power-up and reset (not stored)
         self.status = 0  # raised status bits (fault injection)
         self.echo_override: int | None = None  # fault injection: echo this instead of the slot
@@ -133,6 +139,17 @@ class EmulatedNetFt:
         self.pending_divisor: int | None = None
         self.requests = 0  # read-gauge requests answered
         self.bad_requests = 0
+
+    @property
+    def offset(self) -> np.ndarray:
+        """The gauges' offset at power-up (counts). Assign a new array to change it (fault
+        injection: a gauge driven beyond its range); the hot path keeps a plain-float copy."""
+        return self._offset
+
+    @offset.setter
+    def offset(self, value: np.ndarray) -> None:
+        self._offset = np.array(value, dtype=float)
+        self._offset_list = self._offset.tolist()
 
     # ------------------------------------------------------------------ fault injection
     def raise_status(self, bit: int) -> None:
@@ -147,11 +164,33 @@ class EmulatedNetFt:
     # ------------------------------------------------------------------ bus side
     def gauges(self, f_normal: float, f_tangential: float) -> list[int]:
         """This sample's int16 gauges for the contact force (sensor axes), with noise and offset."""
-        # G·(w + noise) + offset, with G's columns for the contact axes and G·diag(noise) ready
-        sg = self._noise_gauges @ self.rng.standard_normal(6)
-        sg += f_normal * self._normal_gauges + f_tangential * self._tangential_gauges + self.offset
-        lim = GAUGE_LIMIT  # clipped as the board shows saturation; plain Python: np.clip costs more here
-        return [lim if v > lim else -lim if v < -lim else v for v in map(round, sg.tolist())]
+        # G·(w + noise) + offset, with G's columns for the contact axes and G·diag(noise) ready.
+        # Plain Python on the six floats: numpy's per-call overhead on 6-vectors costs more than
+        # the arithmetic. The expression is the one numpy evaluated element by element
+        # (noise + ((f⊥ g⊥ + f∥ g∥) + offset)), so the floats, and the rounded counts, are the same.
+        noise = self._noise_rows
+        i = self._noise_at
+        if i >= len(noise):
+            noise = self._noise_rows = self._noise_block()
+            i = 0
+        self._noise_at = i + 1
+        lim = GAUGE_LIMIT  # clipped as the board shows saturation
+        out = []
+        rows = zip(noise[i], self._normal_list, self._tangential_list, self._offset_list, strict=True)
+        for g_noise, g_n, g_t, off in rows:
+            v = round(g_noise + (f_normal * g_n + f_tangential * g_t + off))
+            out.append(lim if v > lim else -lim if v < -lim else v)
+        return out
+
+    def _noise_block(self) -> list[list[float]]:
+        """The next :data:`NOISE_BLOCK` samples' gauge noise G·diag(σ)·z, one row per sample.
+
+        numpy's Generator gives the same normals for one draw of 6·k values as for k draws of 6
+        (as the plant's motor noise relies on), and the stacked ``matmul`` runs the same
+        matrix-vector product per row as ``G @ z`` did per sample: bit-identical rows
+        (tests/test_netft_sensor.py compares them with the per-sample product)."""
+        z = self.rng.standard_normal((NOISE_BLOCK, 6))
+        return np.matmul(self._noise_gauges, z[:, :, None])[:, :, 0].tolist()
 
     def _status_word(self) -> int:
         return self.status | STATUS_ANY_ERROR if self.status & ~STATUS_ANY_ERROR else self.status
@@ -159,6 +198,14 @@ class EmulatedNetFt:
     def on_frame(self, opcode: int, data: bytes, f_normal: float, f_tangential: float) -> bool:
         """Handle one frame on one of the board's 16 ids; returns False (and counts it) for a
         malformed request. Frames that are replies (another board's) are ignored."""
+        if opcode == OP_READ_GAUGES and not data:  # the 1 kHz request: no checks below apply
+            self.requests += 1
+            a, b = encode_gauges(self._status_word(), self.gauges(f_normal, f_tangential))
+            ids = self._reply_ids()
+            send = self.send
+            send(ids[OP_READ_GAUGES], a)
+            send(ids[OP_GAUGES_B], b)
+            return True
         if len(data) == REPLY_LENGTH.get(opcode, -1) and (
             opcode not in REQUEST_OPCODES or opcode == OP_READ_GAUGES
         ):
@@ -208,4 +255,12 @@ class EmulatedNetFt:
         return True
 
     def _reply(self, opcode: int, data: bytes) -> None:
-        self.send(can_id(self.base, opcode), data)
+        self.send(self._reply_ids()[opcode], data)
+
+    def _reply_ids(self) -> dict[int, int]:
+        """The board's 16 ids by opcode, for the current ``base`` (built once per base)."""
+        base, ids = self._ids
+        if base != self.base:
+            ids = {op: can_id(self.base, op) for op in range(16)}
+            self._ids = (self.base, ids)
+        return ids

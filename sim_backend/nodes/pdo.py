@@ -17,6 +17,7 @@ from the EDS data types. The values live in one dict shared with the drive: key
 from __future__ import annotations
 
 import math
+import operator
 import struct
 from collections.abc import Callable
 
@@ -75,7 +76,7 @@ class PdoChannel:
     __slots__ = (
         "cob_id", "comm", "count", "entries", "event_ms", "event_s", "inhibit", "inhibit_s",
         "keys", "last_data", "last_rx_t", "last_t", "length_error", "mapping", "msg", "number",
-        "pending", "plain", "rx", "size", "struct", "sync", "sync_count", "timed_out", "trans",
+        "pack_values", "pending", "plain", "rx", "size", "struct", "sync", "sync_count", "timed_out", "trans",
         "valid",
     )  # fmt: skip
 
@@ -93,6 +94,8 @@ class PdoChannel:
         self.entries = [0] * n_entries
         self.struct: struct.Struct | None = None
         self.keys: tuple[int, ...] = ()  # value_key of each mapped object
+        #: The TPDO's payload from the values dict, built with the mapping (no list per SYNC).
+        self.pack_values: Callable[[dict[int, int]], bytes] = _pack_nothing
         self.size = 0
         self.plain = True  # no mapped object needs a handler: apply with one dict.update
         self.sync = False
@@ -113,6 +116,23 @@ class PdoChannel:
     @property
     def label(self) -> str:
         return f"{'R' if self.rx else 'T'}PDO{self.number}"
+
+
+def _pack_nothing(values: dict[int, int]) -> bytes:
+    raise RuntimeError("PDO channel has no mapping")  # on_sync sends only channels with a mapping
+
+
+def _values_packer(codec: struct.Struct | None, keys: tuple[int, ...]) -> Callable[[dict[int, int]], bytes]:
+    """``values → payload`` for one mapping: ``itemgetter`` fetches the mapped values in one call
+    (it returns a bare value for one key, a tuple for several)."""
+    if codec is None:
+        return _pack_nothing
+    pack = codec.pack
+    if len(keys) == 1:
+        (key,) = keys
+        return lambda values: pack(values[key])
+    get = operator.itemgetter(*keys)
+    return lambda values: pack(*get(values))
 
 
 def _channels(od: ObjectDictionary, rx: bool) -> list[PdoChannel]:
@@ -274,6 +294,7 @@ class PdoEngine:
         ch.keys = tuple(k for k, _ in mapped)
         ch.size = ch.struct.size if ch.struct else 0
         ch.plain = not any(k in self._setters for k in ch.keys)
+        ch.pack_values = _values_packer(ch.struct, ch.keys)
         for k in ch.keys:
             self.values.setdefault(k, 0)  # an object the drive did not track yet
 
@@ -372,9 +393,9 @@ class PdoEngine:
                 if ch.sync_count < tt:
                     continue
                 ch.sync_count = 0
-                data = ch.struct.pack(*[v[k] for k in ch.keys])
+                data = ch.pack_values(v)
             else:
-                data = ch.struct.pack(*[v[k] for k in ch.keys])
+                data = ch.pack_values(v)
                 if tt == 0:  # acyclic synchronous: at SYNC, when something changed
                     if data == ch.last_data:
                         continue
