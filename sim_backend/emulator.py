@@ -128,12 +128,13 @@ class Emulator:
             stats.unknown_id += 1
             return
         cid = msg.arbitration_id
-        data = bytes(msg.data)
         try:
             with self._lock:
-                if cid == self._sync_id:
+                if cid == self._sync_id:  # SYNC first: a third of the frames, and its data is unused
                     self._on_sync()
-                elif cid in self._ft_ids:
+                    return
+                data = bytes(msg.data)
+                if cid in self._ft_ids:
                     plant = self.plant
                     if not self.netft.on_frame(cid & 0xF, data, plant.f_normal, plant.f_tangential):
                         stats.bad_length += 1
@@ -145,7 +146,7 @@ class Emulator:
                     stats.unknown_id += 1
         except Exception:  # a malformed frame must never stop the emulator
             stats.errors += 1
-            log.exception("emulator: error handling CAN id 0x%03X data %s", cid, data.hex())
+            log.exception("emulator: error handling CAN id 0x%03X data %s", cid, bytes(msg.data).hex())
 
     def _drive_frame(self, cid: int, data: bytes, timestamp: float) -> bool:
         handled = False
