@@ -355,26 +355,6 @@ class Plant:
         den_kv = 1.0 + h * (d + b) / mn  # the implicit denominators below, for c = d and for c = 0
         den_free = 1.0 + h * b / mn
         i = 0
-        if contact and not impact:
-            # Slow (Kelvin–Voigt) contact from the start, most of an indentation or a slide: the
-            # general loop's sub-step for this case below, without its touch-down and impact
-            # tests (the same expressions, so bit-identical), until the finger lifts off; the
-            # general loop then goes on from that sub-step.
-            while i < n:
-                delta = xn - x0
-                if delta <= 0.0:
-                    break
-                i += 1
-                kd = kappa * delta
-                vn_new = (vn + h * (fdn - kd) / mn) / den_kv
-                fn = kd + d * vn_new
-                if fn < 0.0:
-                    fn = 0.0
-                    vn_new = (vn + h * fdn / mn) / den_free
-                xn += h * vn_new
-                vn = vn_new
-                vt, ft = coulomb_substep(vt, fdt, mu * fn, mt, h, b, v_stick)
-                xt += h * vt
         while i < n:
             i += 1
             delta = xn - x0
