@@ -99,6 +99,10 @@ Handler = Callable[[int, bytes, float], None]
 class HMan:
     """The HMan robot (or its emulator) on a CAN bus."""
 
+    #: the drives are enabled by :meth:`setup` and torque is sent (False: ``dryrun.DryRunHMan``);
+    #: the supervisor checks the drives' state against it
+    torque_enabled = True
+
     def __init__(
         self,
         cfg: HManConfig | None = None,

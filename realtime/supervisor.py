@@ -10,17 +10,23 @@ from hman_driver.config.schema import SafetyConfig
 from hman_driver.heartbeat import NMT_OPERATIONAL, nmt_state_name
 from hman_driver.robot import RobotState
 
+#: drive states that stop a dry run (its drives are never enabled)
+_NOT_IN_DRY_RUN = (DriveState.OPERATION_ENABLED, DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
+
 
 class SafetyStop(RuntimeError):
     """The supervisor stopped the trial; ``str()`` says why."""
 
 
 class Supervisor:
-    __slots__ = ("cfg", "missed", "node_ids")
+    __slots__ = ("cfg", "drives_enabled", "missed", "node_ids")
 
-    def __init__(self, cfg: SafetyConfig, node_ids: list[int]) -> None:
+    def __init__(self, cfg: SafetyConfig, node_ids: list[int], drives_enabled: bool = True) -> None:
+        """``drives_enabled`` False (a dry run): a drive found OPERATION ENABLED or in FAULT stops
+        the trial instead of one that left OPERATION ENABLED."""
         self.cfg = cfg
         self.node_ids = node_ids
+        self.drives_enabled = drives_enabled
         self.missed = 0
 
     def check(self, st: RobotState, lost: list[int]) -> None:
@@ -45,9 +51,17 @@ class Supervisor:
         if st.drives_fresh:
             for n, sw in zip(self.node_ids, st.statusword, strict=True):
                 # statusword travels on change: 0 means "not heard yet", not a state
-                if sw and decode_state(sw) is not DriveState.OPERATION_ENABLED:
+                if not sw:
+                    continue
+                state = decode_state(sw)
+                if self.drives_enabled and state is not DriveState.OPERATION_ENABLED:
                     raise SafetyStop(
-                        f"node {n} left OPERATION ENABLED: {decode_state(sw).value} (statusword 0x{sw:04X})"
+                        f"node {n} left OPERATION ENABLED: {state.value} (statusword 0x{sw:04X})"
+                    )
+                if not self.drives_enabled and state in _NOT_IN_DRY_RUN:
+                    raise SafetyStop(
+                        f"node {n} is {state.value} during a dry run (statusword 0x{sw:04X}); "
+                        "a dry run never enables the drives"
                     )
         if st.force_normal > cfg.max_normal_force_n:
             raise SafetyStop(

@@ -136,7 +136,7 @@ class Trial:
         self.params = dekf_params(cfg)
         self.dekf = DualEKF(self.params)
         self.controller = InteractionController(cfg.controller)
-        self.supervisor = Supervisor(cfg.safety, robot.node_ids)
+        self.supervisor = Supervisor(cfg.safety, robot.node_ids, drives_enabled=robot.torque_enabled)
         self.ctx = Context(contact_force_n=cfg.actions.surface_search.force_threshold_n)
         self.restitution = RestitutionEstimator(
             cfg.plant.mass_normal_kg, cfg.period_s, cfg.actions.surface_search.force_threshold_n

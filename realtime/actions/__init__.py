@@ -5,6 +5,7 @@ from __future__ import annotations
 from hman_driver.config.schema import HManConfig
 
 from .base import Action, ActionError, Context, Setpoint, min_jerk
+from .hold import Hold
 from .indentation import Indentation, indentation_reference
 from .search import SurfaceSearch
 from .sliding import Sliding
@@ -30,6 +31,7 @@ __all__ = [
     "Action",
     "ActionError",
     "Context",
+    "Hold",
     "Indentation",
     "Setpoint",
     "Sliding",

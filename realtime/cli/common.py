@@ -214,15 +214,18 @@ class Target:
         return f"{self.interface} {self.channel}"
 
     @contextlib.contextmanager
-    def robot(self, config_path: str | None = None) -> Iterator[Any]:
-        """The :class:`hman_driver.robot.HMan` for this target, shut down on the way out
+    def robot(self, config_path: str | None = None, dry_run: bool = False) -> Iterator[Any]:
+        """The :class:`hman_driver.robot.HMan` for this target (``dry_run``: a
+        :class:`hman_driver.dryrun.DryRunHMan`, never enabled), shut down on the way out
         (whatever ended the block); ``-v`` logs that it was, and the drives' states."""
+        from hman_driver.dryrun import DryRunHMan
         from hman_driver.robot import HMan
 
+        cls = DryRunHMan if dry_run else HMan
         if self.bus is not None:
-            robot = HMan(self.cfg, bus=self.bus, config_path=config_path)
+            robot = cls(self.cfg, bus=self.bus, config_path=config_path)
         else:
-            robot = HMan(self.cfg, interface=self.interface, channel=self.channel, config_path=config_path)
+            robot = cls(self.cfg, interface=self.interface, channel=self.channel, config_path=config_path)
         try:
             yield robot
         finally:

@@ -130,7 +130,7 @@ def print_summary(info: dict[str, Any]) -> None:
     if trial:
         print("trial:")
         for k in ("object", "trial", "actions", "sequence", "seed", "target", "pace", "rate_hz",
-                  "software_version", "start_time", "config"):  # fmt: skip
+                  "software_version", "start_time", "config", "dry_run"):  # fmt: skip
             if k in trial:
                 print(f"  {k:17s} {trial[k]}")
     print(f"{'topic':22s} {'schema':20s} {'messages':>9s}")

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, TextIO
 
 from hman_driver.config import HManConfig
 
-from ..actions import ACTION_NAMES
+from ..actions import ACTION_NAMES, Hold
 from ..trial import Trial, TrialResult
 from .common import (
     Target,
@@ -83,12 +83,33 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--live-host", default="127.0.0.1", help="live view address (default: %(default)s; no authentication)"
     )
     p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="everything but torque: drives configured but never enabled, zero torque sent, the loop, "
+        "sensor, supervisor and recording running; the actions are not run, the home pose is held",
+    )
+    p.add_argument(
+        "--dry-run-s",
+        type=positive_seconds,
+        default=DRY_RUN_S,
+        metavar="S",
+        help="length of a dry run (default: %(default)s s)",
+    )
+    p.add_argument(
         "--progress",
         type=positive_seconds,
         metavar="S",
         help="print 'progress t=<robot s> wall=<epoch s>' every S s of wall time (for scripts; I/O on the loop)",
     )
     p.set_defaults(func=run)
+
+
+DRY_RUN_S = 5.0  # s of loop in a dry run: long enough to see the timing and the sensor settle
+
+
+def trial_actions(args: argparse.Namespace, actions: list[str]) -> list[str]:
+    """The action names this run records: ``hold`` for a dry run, else ``actions``."""
+    return [Hold.name] if getattr(args, "dry_run", False) else actions
 
 
 def add_duration_args(p: argparse.ArgumentParser) -> None:
@@ -153,16 +174,18 @@ def make_recorder(
 
     emulated = tgt.emulator is not None
     seed = args.seed if args.seed is not None else (cfg.plant.seed if emulated else None)
+    dry = getattr(args, "dry_run", False)
     meta = trial_metadata(
         obj=args.object,
         trial=args.trial,
-        actions=actions,
+        actions=trial_actions(args, actions),
         seed=seed,
         target=tgt.description,
         emulated=emulated,
         pace=args.pace,
         cfg=cfg,
         config_path=args.config,
+        extra={"dry_run": "true" if dry else "false"},
     )
     if path.exists() and not getattr(args, "force", False):
         raise RunError(f"{path} exists: refusing to overwrite a recording; give another --record path or add --force")
@@ -276,8 +299,14 @@ def run_trial(
     line's stream (a terminal), ``say``: the progress lines; ``model``: predict the object at the
     end (recorded as an event before the file closes); ``live``: a started live view fed every
     cycle. Raises :class:`RunError`."""
+    dry = getattr(args, "dry_run", False)
     with stop_signals() as sig, target(args, cfg) as tgt:
-        if say is not None:
+        if say is not None and dry:
+            say(
+                f"hman run: dry run via {tgt.description}: drives configured but not enabled, zero torque, "
+                f"{args.dry_run_s:g} s holding the home pose"
+            )
+        elif say is not None:
             say(
                 f"hman run: {', '.join(actions)} on {args.object or 'the object under the finger'} via {tgt.description}"
             )
@@ -290,8 +319,8 @@ def run_trial(
             say(f"recording to {path}")
         rec_report = None
         with recorder if recorder is not None else contextlib.nullcontext():
-            with tgt.robot(args.config) as robot:
-                robot.setup()
+            with tgt.robot(args.config, dry_run=dry) as robot:
+                robot.setup(enable=not dry)
                 t0 = time.perf_counter()
                 on_cycle = recorder.on_cycle if recorder is not None else None
                 if live is not None:
@@ -300,7 +329,15 @@ def run_trial(
                     on_cycle = chain(on_cycle, live.on_cycle)
                 if args.progress:
                     on_cycle = with_progress(on_cycle, args.progress)
-                trial = Trial(robot, cfg, actions, pace=args.pace, status=status, on_cycle=on_cycle)
+                trial = Trial(
+                    robot,
+                    cfg,
+                    [Hold(args.dry_run_s)] if dry else actions,
+                    pace=args.pace,
+                    search_surface=not dry,
+                    status=status,
+                    on_cycle=on_cycle,
+                )
                 if recorder is not None:
                     from recognition.recording import RecorderError
 
@@ -405,6 +442,8 @@ def run(args: argparse.Namespace) -> int:
         return 1
     result, rec_report = done.result, done.recording
     report(result, done.wall_s, done.truth)
+    if args.dry_run:
+        print("dry run: the drives were configured but never enabled; every torque RPDO carried 0")
     if done.prediction:
         print(f"recognition: {done.prediction}")
     if rec_report is not None:
