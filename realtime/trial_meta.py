@@ -50,12 +50,14 @@ def default_path(obj: str | None, when: dt.datetime | None = None, folder: str |
 
 
 def config_attachments(
-    cfg: HManConfig, config_path: str | Path | None, emulated: bool
+    cfg: HManConfig, config_path: str | Path | None, emulated: bool, overlays: Sequence[str | Path] = ()
 ) -> list[tuple[str, str, bytes]]:
-    """The config files the run used (as attachments: name, media type, bytes), plus the
-    effective config after command-line overrides (what ``hman replay`` reloads)."""
+    """The config files the run used (as attachments: name, media type, bytes), with its
+    ``--config-overlay`` files, plus the effective config after overlays and command-line
+    overrides (what ``hman replay`` reloads)."""
     main = Path(config_path) if config_path is not None else default_config_path()
     files: list[tuple[Path, str]] = [(main, "application/yaml")]
+    files += [(Path(p), "application/yaml") for p in overlays]
     for node in cfg.drives.nodes:  # every EDS in use (a node may name its own)
         files.append((resolve(config_path, cfg.drives.eds_file_for(node)), "text/plain"))
     if emulated:

@@ -3,18 +3,20 @@
 >>> cfg = load_config()                      # config/hman.yaml
 >>> cfg = load_config("my.yaml")             # a full file of your own
 >>> cfg = load_config(overrides={"loop": {"rate_hz": 500}})
+>>> cfg = load_config(overlays=["config/first-run.yaml"])   # merged on top, in order
 """
 
 from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from .bounds import BoundError, check_config
 from .loader import ConfigError, load_dataclass, merge, read_yaml, to_plain
+from .overlay import apply_overlays, blame
 from .schema import (
     ActionsConfig,
     CanConfig,
@@ -52,15 +54,25 @@ def default_config_path() -> Path:
     return config_dir() / "hman.yaml"
 
 
-def load_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None) -> HManConfig:
-    """Load ``path`` (default ``config/hman.yaml``), deep-merged with ``overrides``."""
+def load_config(
+    path: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    overlays: Sequence[str | Path] = (),
+) -> HManConfig:
+    """Load ``path`` (default ``config/hman.yaml``), then each overlay file deep-merged on top in
+    order (:mod:`.overlay`), then ``overrides``. An error in a key an overlay gave names that
+    overlay."""
     path = Path(path) if path is not None else default_config_path()
     data = read_yaml(path) or {}
     if not isinstance(data, dict):
         raise ConfigError(path, "", data, "a mapping at the top level")
+    data, layers = apply_overlays(data, overlays)
     if overrides:
         data = merge(data, overrides)
-    return checked(load_dataclass(HManConfig, path, data), path)
+    try:
+        return checked(load_dataclass(HManConfig, path, data), path)
+    except ConfigError as exc:
+        raise blame(exc, path, layers) from None
 
 
 def checked(cfg: HManConfig, path: str | Path | None, prefix: str = "") -> HManConfig:

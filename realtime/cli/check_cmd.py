@@ -8,7 +8,7 @@ import time
 from hman_driver.codecs.netft import status_conditions
 from hman_driver.robot import Command, HMan
 
-from .common import add_bus_args, load, positive_int, target
+from .common import add_bus_args, add_overlay_args, load, positive_int, target
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -20,6 +20,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "the status. Without --interface it runs against the built-in emulator.",
     )
     add_bus_args(p)
+    add_overlay_args(p)
     p.add_argument("--cycles", type=positive_int, default=200, help="zero-torque cycles to run (default 200)")
     p.set_defaults(func=run)
 

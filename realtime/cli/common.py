@@ -131,6 +131,18 @@ def add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="YAML", help="config file (default: config/hman.yaml)")
 
 
+def add_overlay_args(p: argparse.ArgumentParser) -> None:
+    """``--config-overlay FILE`` (repeatable): YAML merged on top of the config, in order."""
+    p.add_argument(
+        "--config-overlay",
+        action="append",
+        default=[],
+        metavar="YAML",
+        help="config overlay merged on top of --config (repeatable, applied in order), "
+        "e.g. config/first-run.yaml",
+    )
+
+
 def add_bus_args(p: argparse.ArgumentParser, emulator_default: bool = True) -> None:
     add_config_args(p)
     what = "; without it the built-in emulator runs in-process" if emulator_default else ""
@@ -188,7 +200,11 @@ def load(args: argparse.Namespace, overrides: dict[str, Any] | None = None) -> H
     object checked against it: everything a command needs is refused here, before anything runs."""
     check_bus_args(args)
     path = getattr(args, "config", None)
-    cfg = load_config(path, overrides)
+    overlays = getattr(args, "config_overlay", None) or ()
+    for f in overlays:
+        if not Path(f).is_file():
+            raise UsageError(f"--config-overlay {shlex.quote(f)}: no such file")
+    cfg = load_config(path, overrides, overlays)
     check_bus_budget(cfg, path)
     check_eds_files(cfg, path)
     if getattr(args, "interface", None) is None:  # the object is the built-in emulator's

@@ -20,6 +20,7 @@ from .common import (
     Target,
     UsageError,
     add_bus_args,
+    add_overlay_args,
     check_output_file,
     is_real_bus,
     load,
@@ -44,6 +45,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--interface the built-in emulator is the robot; with --interface socketcan --channel can0 the real one.",
     )
     add_bus_args(p)
+    add_overlay_args(p)
     p.add_argument(
         "--actions",
         type=actions_arg,
@@ -175,6 +177,7 @@ def make_recorder(
     emulated = tgt.emulator is not None
     seed = args.seed if args.seed is not None else (cfg.plant.seed if emulated else None)
     dry = getattr(args, "dry_run", False)
+    overlays = [str(Path(f).resolve()) for f in getattr(args, "config_overlay", None) or ()]
     meta = trial_metadata(
         obj=args.object,
         trial=args.trial,
@@ -185,7 +188,7 @@ def make_recorder(
         pace=args.pace,
         cfg=cfg,
         config_path=args.config,
-        extra={"dry_run": "true" if dry else "false"},
+        extra={"dry_run": "true" if dry else "false", "config_overlays": ",".join(overlays)},
     )
     if path.exists() and not getattr(args, "force", False):
         raise RunError(f"{path} exists: refusing to overwrite a recording; give another --record path or add --force")
@@ -195,7 +198,7 @@ def make_recorder(
         path,
         columns=COLUMNS,
         metadata=meta,
-        attachments=config_attachments(cfg, args.config, emulated),
+        attachments=config_attachments(cfg, args.config, emulated, overlays),
         blocking=args.pace == "flat-out",  # nobody waits on a deadline: back-pressure, never drop
         loop_cpu=cfg.loop.cpu,
         rt_priority=recorder_priority(cfg) if args.pace == "realtime" else 0,
