@@ -431,6 +431,13 @@ class Cia402Drive:
             self._hb_state = None
             return self._hb_cond.wait_for(lambda: self._hb_state is not None, timeout)
 
+    def heartbeat_state(self, timeout: float) -> int | None:
+        """The NMT state of the last heartbeat heard from this drive (waiting at most ``timeout``
+        for one), None if none came: for ``hman check``'s "heartbeat seen"."""
+        with self._hb_cond:
+            self._hb_cond.wait_for(lambda: self._hb_state is not None, timeout)
+            return self._hb_state
+
     def _on_heartbeat(self, state: int) -> None:
         with self._hb_cond:
             if state == _NMT_BOOT_UP:

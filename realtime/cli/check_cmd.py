@@ -22,11 +22,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_bus_args(p)
     add_overlay_args(p)
     p.add_argument("--cycles", type=positive_int, default=200, help="zero-torque cycles to run (default 200)")
+    p.add_argument(
+        "--preflight",
+        action="store_true",
+        help="enable nothing, move nothing: check the bus, each drive against its EDS and the config, the "
+        "sensor and the host; print each problem with its fix; exit 0 only when ready",
+    )
+    p.add_argument(
+        "--json", action="store_true", help="the preflight as one JSON object (implies --preflight)"
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = load(args)
+    if args.preflight or args.json:
+        return run_preflight(args, cfg)
     with target(args, cfg) as tgt:
         print(f"hman check: {tgt.description}")
         with tgt.robot(args.config) as robot:
@@ -104,3 +115,28 @@ def report(robot: HMan, st, states, fresh: int, cycles: int, t_setup: float, t_c
         lines.append(f"  {kind}: {text}")
     lines.append(f"bus budget: {100 * robot.budget.load:.1f} % worst case at {robot.cfg.loop.rate_hz:g} Hz")
     return "\n".join(lines)
+
+
+def run_preflight(args: argparse.Namespace, cfg) -> int:  # type: ignore[no-untyped-def]
+    """``hman check --preflight [--json]``: nothing enabled; exit 0 only when ready."""
+    import json
+
+    from hman_driver.preflight import check_drives_and_sensor
+
+    from ..host import check_can_interface, check_host
+    from .common import is_real_bus
+
+    real = is_real_bus(args)
+    with target(args, cfg) as tgt, tgt.robot(args.config, dry_run=True) as robot:
+        pf = check_drives_and_sensor(robot)
+        pf.bus["target"] = tgt.description
+    check_host(cfg, pf, strict=real)
+    if args.interface == "socketcan":
+        check_can_interface(cfg, args.channel, pf, strict=real)
+    if args.json:
+        print(json.dumps(pf.as_dict(), indent=1))
+    else:
+        for p in pf.problems:
+            print(f"problem: {p.what}\n  fix: {p.fix}")
+        print("hman check: ready" if pf.ready else f"hman check: NOT READY ({len(pf.problems)} problem(s))")
+    return 0 if pf.ready else 1
