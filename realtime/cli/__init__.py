@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("record_cmd", "add_parsers"),
     "recover": ("record_cmd", "add_parsers"),
     "campaign": ("campaign_cmd", "add_parser"),
+    "session": ("session_cmd", "add_parser"),
     "recognise": ("recognise_cmd", "add_parser"),
 }
 

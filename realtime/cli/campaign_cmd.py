@@ -82,9 +82,10 @@ def argv_as(argv: list[str]) -> Iterator[None]:
         sys.argv = old
 
 
-def run_one(spec: TrialSpec) -> TrialOutcome:
-    """One campaign trial through ``hman run``'s code path (picklable: the workers call it)."""
-    argv = spec.run_argv()
+def run_one(spec: TrialSpec, argv: list[str] | None = None) -> TrialOutcome:
+    """One campaign trial through ``hman run``'s code path (picklable: the workers call it);
+    ``argv``: other ``hman run`` arguments for it than ``spec.run_argv()`` (``hman session``)."""
+    argv = spec.run_argv() if argv is None else argv
     args = run_args(argv)
     try:
         actions = run_cmd.parse_actions(args.actions)
