@@ -4,7 +4,8 @@
 # Every limit here is enforced by what already enforces it in hman.yaml: the loop's supervisor
 # (safety.*: the trial stops, zero torque, drives disabled) and HMan.write / the drives' 0x6072
 # (drives.max_torque_permille). The actions are scaled down so that a trial on a soft object
-# still completes inside these limits (tests/test_deploy_overlays.py runs one on the emulator).
+# still completes inside these limits (tests/test_deploy_overlays.py runs one on the emulator);
+# a stiff one need not: on the emulator a steel plate stops at 10.5 N > max_normal_force_n.
 
 safety:
   max_normal_force_n: 10.0            # hman.yaml: 30 N
