@@ -36,6 +36,8 @@ def on_the_emulator(argv: list[str], tmp: Path) -> list[str]:
         i += 1
     if out[0] == "bench" and "--duration" in out:
         out[out.index("--duration") + 1] = "1"
+    if out[0] == "calibrate":  # something to touch, and no operator to confirm the move
+        out += ["--object", "sponge", "--pace", "flat-out", "--yes"]
     if out[0] in ("run", "session"):
         out += ["--pace", "flat-out", "--indentation-s", "1", "--sliding-s", "0.5"]
     return out
@@ -45,7 +47,7 @@ def test_the_guide_has_the_steps() -> None:
     cmds = [c for c in guide_commands() if c[0] == "hman"]
     firsts = {(c[1], "--dry-run" in c, "--preflight" in c or "--json" in c) for c in cmds}
     assert ("run", True, False) in firsts and ("check", False, True) in firsts
-    assert {"session", "bench", "inspect", "recognise"} <= {c[1] for c in cmds}
+    assert {"session", "bench", "inspect", "recognise", "calibrate"} <= {c[1] for c in cmds}
 
 
 def test_every_other_line_is_a_system_tool() -> None:

@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "recover": ("record_cmd", "add_parsers"),
     "campaign": ("campaign_cmd", "add_parser"),
     "session": ("session_cmd", "add_parser"),
+    "calibrate": ("calibrate_cmd", "add_parser"),
     "recognise": ("recognise_cmd", "add_parser"),
 }
 
