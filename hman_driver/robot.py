@@ -115,6 +115,10 @@ def _rpdo_packer(codec: PdoCodec) -> RpdoPacker:
 class HMan:
     """The HMan robot (or its emulator) on a CAN bus."""
 
+    #: the drives are enabled by :meth:`setup` and torque is sent (False: ``dryrun.DryRunHMan``);
+    #: the supervisor checks the drives' state against it
+    torque_enabled = True
+
     def __init__(
         self,
         cfg: HManConfig | None = None,
