@@ -8,7 +8,7 @@ The filterpy reference lives in :mod:`estimation.reference` (imported on demand:
 filterpy and is only meant for tests and benchmarks).
 """
 
-from estimation.dekf import DekfEstimate, DualEKF
+from estimation.dekf import DekfEstimate, Divergence, DualEKF
 from estimation.params import DekfParams, DivergenceLimits
 from estimation.restitution import RestitutionEstimator, RestitutionResult
 from estimation.rls import RecursiveLeastSquares
@@ -16,6 +16,7 @@ from estimation.rls import RecursiveLeastSquares
 __all__ = [
     "DekfEstimate",
     "DekfParams",
+    "Divergence",
     "DivergenceLimits",
     "DualEKF",
     "RecursiveLeastSquares",

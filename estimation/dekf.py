@@ -38,6 +38,75 @@ from estimation.params import DekfParams, as_matrix, check_blocks, check_spd
 _tanh = math.tanh
 
 
+def _health(s: tuple[float, ...], limits: tuple[float, ...]) -> str:
+    """Why the state ``s`` is diverged ("" if it is not): non-finite numbers, a covariance
+    blow-up, a state beyond the divergence limits, lost positive definiteness."""
+    lvar, lx, lv, lpar, npd = limits
+    (
+        a, b, c, e, mu,
+        p00, p01, p11,
+        p22, p23, p24, p33, p34, p44,
+        f0, k, dd,
+        t00, t01, t02, t11, t12, t22,
+    ) = s  # fmt: skip
+    # one sum catches NaN and ±inf anywhere (inf − inf = nan ≠ 0)
+    tot = (
+        a + b + c + e + mu + f0 + k + dd
+        + p00 + p01 + p11 + p22 + p23 + p24 + p33 + p34 + p44
+        + t00 + t01 + t02 + t11 + t12 + t22
+    )  # fmt: skip
+    reason = ""
+    if tot - tot != 0.0:
+        reason = "non-finite value in state or covariance"
+    elif (
+        p00 > lvar or p11 > lvar or p22 > lvar or p33 > lvar or p44 > lvar
+        or t00 > lvar or t11 > lvar or t22 > lvar
+    ):  # fmt: skip
+        reason = "covariance blow-up"
+    elif (
+        abs(a) > lx or abs(c) > lx or abs(b) > lv or abs(e) > lv
+        or abs(mu) > lpar or abs(f0) > lpar or abs(k) > lpar or abs(dd) > lpar
+    ):  # fmt: skip
+        reason = "state outside divergence limits"
+    elif p00 <= 0.0 or p11 <= 0.0 or p22 <= 0.0 or p33 <= 0.0 or p44 <= 0.0:
+        reason = "state covariance lost positive definiteness"
+    elif t00 <= 0.0 or t11 <= 0.0 or t22 <= 0.0:
+        reason = "parameter covariance lost positive definiteness"
+    else:
+        # Sylvester's criterion on the correlation-normalised blocks (scale-free test).
+        if 1.0 - p01 * p01 / (p00 * p11) < npd:
+            reason = "state covariance lost positive definiteness"
+        else:
+            r23 = p23 / math.sqrt(p22 * p33)
+            r24 = p24 / math.sqrt(p22 * p44)
+            r34 = p34 / math.sqrt(p33 * p44)
+            if 1.0 - r23 * r23 < npd or 1.0 - r23 * r23 - r24 * r24 - r34 * r34 + 2.0 * r23 * r24 * r34 < npd:
+                reason = "state covariance lost positive definiteness"
+            else:
+                r01 = t01 / math.sqrt(t00 * t11)
+                r02 = t02 / math.sqrt(t00 * t22)
+                r12 = t12 / math.sqrt(t11 * t22)
+                if (
+                    1.0 - r01 * r01 < npd
+                    or 1.0 - r01 * r01 - r02 * r02 - r12 * r12 + 2.0 * r01 * r02 * r12 < npd
+                ):
+                    reason = "parameter covariance lost positive definiteness"
+    return reason
+
+
+@dataclass(frozen=True, slots=True)
+class Divergence:
+    """Why the estimate must not be trusted (:meth:`DualEKF.divergence`).
+
+    ``kind`` is ``"numeric"`` when the filter stopped itself (non-finite numbers, covariance
+    blow-up, lost positive definiteness, state beyond :class:`DivergenceLimits`: estimates
+    frozen until reset) or ``"physical"`` when it runs but a parameter left its physical range
+    (κ̂ < ``min_kappa``, μ̂ outside ``mu_range``)."""
+
+    kind: str
+    reason: str
+
+
 @dataclass(frozen=True)
 class DekfEstimate:
     """A snapshot of the DEKF output (all SI)."""
@@ -66,7 +135,10 @@ class DualEKF:
     further steps until :meth:`reset`.
     """
 
-    __slots__ = ("_c", "_contact", "_healthy", "_load", "_params", "_reason", "_s", "_steps")
+    __slots__ = (
+        "_cf", "_ck", "_contact", "_cp", "_cx", "_healthy", "_load", "_params", "_reason", "_s",
+        "_steps",
+    )  # fmt: skip
 
     def __init__(self, params: DekfParams | None = None) -> None:
         self._params = params if params is not None else DekfParams()
@@ -74,33 +146,21 @@ class DualEKF:
         q = p.q_xi
         qt = p.q_theta
         lim = p.limits
-        # Constants unpacked in one go at the top of step(): locals are the fastest thing
-        # CPython has, attribute look-ups cost ~20 ns each.
-        self._c = (
+        # Constants, one tuple per piece of the step, unpacked in one go at its top: locals are
+        # the fastest thing CPython has, attribute look-ups cost ~20 ns each.
+        self._cp = (
             0.5 * p.dt,
             p.dt / p.mass_normal,
             p.dt / p.mass_tangential,
             1.0 / p.friction_velocity_eps,
-            p.r_xi[0][0],
-            p.r_xi[1][1],
-            q[0][0],
-            q[0][1],
-            q[1][1],
-            q[2][2],
-            q[2][3],
-            q[2][4],
-            q[3][3],
-            q[3][4],
-            q[4][4],
-            qt[0][0],
-            qt[0][1],
-            qt[0][2],
-            qt[1][1],
-            qt[1][2],
-            qt[2][2],
-            p.r_theta,
-            1.0 if p.theta_state_noise else 0.0,
+            q[0][0], q[0][1], q[1][1],
+            q[2][2], q[2][3], q[2][4], q[3][3], q[3][4], q[4][4],
+            qt[0][0], qt[0][1], qt[0][2], qt[1][1], qt[1][2], qt[2][2],
             p.bilateral,
+        )  # fmt: skip
+        self._cx = (p.r_xi[0][0], p.r_xi[1][1])
+        self._cf = (p.r_theta, 1.0 if p.theta_state_noise else 0.0)
+        self._ck = (
             lim.max_variance,
             lim.max_abs_position,
             lim.max_abs_velocity,
@@ -179,6 +239,42 @@ class DualEKF:
         self._s = tuple(s)
 
     # ------------------------------------------------------------------ hot path
+    # One period is predict() then the updates the fresh measurements allow. Each piece takes
+    # the state tuple and returns the new one; only the public methods check health and store,
+    # so step() pays for one check like the fused code it replaced.
+    def predict(
+        self, u_normal: float, u_tangential: float, f_normal_load: float, in_contact: bool = True
+    ) -> bool:
+        """Time update of both estimators over the period that just ended (call every period).
+
+        ``u_*``: command (N) applied over that period; ``f_normal_load``: the latest measured f⊥
+        (N), the friction load, an *input* (a held-over sample is fine here); ``in_contact``:
+        the caller's contact decision (ignored in bilateral mode). Returns False after divergence.
+        """
+        if not self._healthy:
+            return False
+        was = self._contact, self._load
+        return self._commit_period(
+            self._predict(self._s, u_normal, u_tangential, f_normal_load, in_contact), *was
+        )
+
+    def update_position(self, x_normal_meas: float, x_tangential_meas: float) -> bool:
+        """Estimator 1's measurement update with fresh encoder positions (m) at the period's end;
+        skip it when the drives' TPDOs did not arrive. Returns False after divergence."""
+        if not self._healthy:
+            return False
+        return self._commit(self._update_position(self._s, x_normal_meas, x_tangential_meas))
+
+    def update_force(self, f_normal_meas: float) -> bool:
+        """Estimator 2's measurement update with a *fresh* f⊥ sample (N) at the period's end, at
+        the current ξ̂ (so after :meth:`update_position` when both are fresh); skip it when the
+        sample is held over. Does nothing out of contact (θ unobservable). False after divergence."""
+        if not self._healthy:
+            return False
+        if not self._contact:
+            return True
+        return self._commit(self._update_force(self._s, f_normal_meas))
+
     def step(
         self,
         u_normal: float,
@@ -188,7 +284,8 @@ class DualEKF:
         f_normal_meas: float,
         in_contact: bool = True,
     ) -> bool:
-        """Advance one period. Returns True if the step was accepted, False after divergence.
+        """One period with every measurement fresh: :meth:`predict`, :meth:`update_position`,
+        :meth:`update_force`. Returns True if accepted, False after divergence.
 
         ``u_*``: command (N) applied over the period that just ended; ``x_*_meas``: encoder
         positions (m) at its end; ``f_normal_meas``: measured f⊥ (N) at the same instant;
@@ -196,26 +293,32 @@ class DualEKF:
         """
         if not self._healthy:
             return False
+        was = self._contact, self._load
+        s = self._predict(self._s, u_normal, u_tangential, f_normal_meas, in_contact)
+        s = self._update_position(s, x_normal_meas, x_tangential_meas)
+        if self._contact:
+            s = self._update_force(s, f_normal_meas)
+        return self._commit_period(s, *was)
+
+    def _predict(
+        self, s: tuple[float, ...], u_normal: float, u_tangential: float, f_load: float, in_contact: bool
+    ) -> tuple[float, ...]:
+        """Both time updates; sets the period's contact decision and friction load."""
         (
-            hdt, dtmn, dtmt, iveps, rn, rt,
+            hdt, dtmn, dtmt, iveps,
             q00, q01, q11, q22, q23, q24, q33, q34, q44,
-            s00, s01, s02, s11, s12, s22, rth, wsn,
-            bilateral, lvar, lx, lv, lpar, npd,
-        ) = self._c  # fmt: skip
+            s00, s01, s02, s11, s12, s22, bilateral,
+        ) = self._cp  # fmt: skip
         (
             a, b, c, e, mu,
             p00, p01, p11,
             p22, p23, p24, p33, p34, p44,
             f0, k, dd,
             t00, t01, t02, t11, t12, t22,
-        ) = self._s  # fmt: skip
-
+        ) = s  # fmt: skip
         # float() keeps numpy scalars out of the arithmetic (they are ~3x slower than floats).
         u_normal = float(u_normal)
         u_tangential = float(u_tangential)
-        x_normal_meas = float(x_normal_meas)
-        x_tangential_meas = float(x_tangential_meas)
-        f_normal_meas = float(f_normal_meas)
         contact = True if (bilateral or in_contact) else False  # noqa: SIM210 (no bool() call)
         if contact:
             # Estimator 2 time update (random walk), only while θ is observable.
@@ -232,7 +335,7 @@ class DualEKF:
             dvn = gn * (u_normal - f0 - k * a - dh * b)
             a10 = -gn * k
             a11 = 1.0 - gn * dh
-            load = abs(f_normal_meas)
+            load = abs(float(f_load))
         else:
             dvn = dtmn * u_normal
             a10 = 0.0
@@ -254,17 +357,6 @@ class DualEKF:
         n00 = a00 * m0 + a01 * m1 + q00
         n01 = a10 * m0 + a11 * m1 + q01
         n11 = a10 * (a10 * p00 + a11 * p01) + a11 * (a10 * p01 + a11 * p11) + q11
-        # update with x⊥ (scalar): K = P[:, 0] / S
-        si = 1.0 / (n00 + rn)
-        y = x_normal_meas - an
-        k0 = n00 * si
-        k1 = n01 * si
-        a = an + k0 * y
-        b = bn + k1 * y
-        # n00 − n00²/S written as n00·R/S: no cancellation when R ≪ P.
-        p00 = n00 * rn * si
-        p01 = n01 * rn * si
-        p11 = n11 - k1 * n01
 
         # ---- estimator 1, tangential block: A_t = [[1, a23, a24], [0, a33, a34], [0, 0, 1]]
         # Friction is stiff inside the smoothing band (slope μ n / v_ε): explicit Euler would
@@ -294,109 +386,101 @@ class DualEKF:
         r21 = p23 + a23 * p33 + a24 * p34
         r22 = p24 + a23 * p34 + a24 * p44
         r32 = a33 * p34 + a34 * p44
-        n22 = p22 + a23 * p23 + a24 * p24 + a23 * r21 + a24 * r22 + q22
-        n23 = a33 * r21 + a34 * r22 + q23
-        n24 = r22 + q24
-        n33 = a33 * (a33 * p33 + a34 * p34) + a34 * r32 + q33
-        n34 = r32 + q34
-        n44 = p44 + q44
-        si = 1.0 / (n22 + rt)
-        y = x_tangential_meas - cn
-        k2 = n22 * si
-        k3 = n23 * si
-        k4 = n24 * si
-        c = cn + k2 * y
-        e = en + k3 * y
-        mu = mu + k4 * y
-        p22 = n22 * rt * si
-        p23 = n23 * rt * si
-        p24 = n24 * rt * si
-        p33 = n33 - k3 * n23
-        p34 = n34 - k3 * n24
-        p44 = n44 - k4 * n24
-
-        # ---- estimator 2: force measurement with C_θ = [1, x̂⊥, ẋ̂⊥] at the new ξ̂
-        if contact:
-            g0 = t00 + t01 * a + t02 * b
-            g1 = t01 + t11 * a + t12 * b
-            g2 = t02 + t12 * a + t22 * b
-            # R_θ plus the variance the estimated regressor x̂⊥ adds, κ̂² P_x⊥ (wsn = 1; 0 = the
-            # plain dual EKF). On a stiff object the encoder's quantisation times κ is several
-            # times the force noise: without this term θ̂ chases it (docs/estimation.md).
-            rv = rth + wsn * (k * k * p00)
-            si = 1.0 / (g0 + g1 * a + g2 * b + rv)
-            y = (f_normal_meas - (f0 + k * a + dd * b)) * si
-            f0 += g0 * y
-            k += g1 * y
-            dd += g2 * y
-            t00 -= g0 * g0 * si
-            t01 -= g0 * g1 * si
-            t02 -= g0 * g2 * si
-            t11 -= g1 * g1 * si
-            t12 -= g1 * g2 * si
-            t22 -= g2 * g2 * si
-
-        # ---- health: one sum catches NaN and ±inf anywhere (inf − inf = nan ≠ 0)
-        tot = (
-            a + b + c + e + mu + f0 + k + dd
-            + p00 + p01 + p11 + p22 + p23 + p24 + p33 + p34 + p44
-            + t00 + t01 + t02 + t11 + t12 + t22
+        self._contact = contact
+        self._load = load
+        return (
+            an, bn, cn, en, mu,
+            n00, n01, n11,
+            p22 + a23 * p23 + a24 * p24 + a23 * r21 + a24 * r22 + q22,
+            a33 * r21 + a34 * r22 + q23,
+            r22 + q24,
+            a33 * (a33 * p33 + a34 * p34) + a34 * r32 + q33,
+            r32 + q34,
+            p44 + q44,
+            f0, k, dd,
+            t00, t01, t02, t11, t12, t22,
         )  # fmt: skip
-        reason = ""
-        if tot - tot != 0.0:
-            reason = "non-finite value in state or covariance"
-        elif (
-            p00 > lvar or p11 > lvar or p22 > lvar or p33 > lvar or p44 > lvar
-            or t00 > lvar or t11 > lvar or t22 > lvar
-        ):  # fmt: skip
-            reason = "covariance blow-up"
-        elif (
-            abs(a) > lx or abs(c) > lx or abs(b) > lv or abs(e) > lv
-            or abs(mu) > lpar or abs(f0) > lpar or abs(k) > lpar or abs(dd) > lpar
-        ):  # fmt: skip
-            reason = "state outside divergence limits"
-        elif p00 <= 0.0 or p11 <= 0.0 or p22 <= 0.0 or p33 <= 0.0 or p44 <= 0.0:
-            reason = "state covariance lost positive definiteness"
-        elif t00 <= 0.0 or t11 <= 0.0 or t22 <= 0.0:
-            reason = "parameter covariance lost positive definiteness"
-        else:
-            # Sylvester's criterion on the correlation-normalised blocks (scale-free test).
-            if 1.0 - p01 * p01 / (p00 * p11) < npd:
-                reason = "state covariance lost positive definiteness"
-            else:
-                r23 = p23 / math.sqrt(p22 * p33)
-                r24 = p24 / math.sqrt(p22 * p44)
-                r34 = p34 / math.sqrt(p33 * p44)
-                if (
-                    1.0 - r23 * r23 < npd
-                    or 1.0 - r23 * r23 - r24 * r24 - r34 * r34 + 2.0 * r23 * r24 * r34 < npd
-                ):
-                    reason = "state covariance lost positive definiteness"
-                else:
-                    r01 = t01 / math.sqrt(t00 * t11)
-                    r02 = t02 / math.sqrt(t00 * t22)
-                    r12 = t12 / math.sqrt(t11 * t22)
-                    if (
-                        1.0 - r01 * r01 < npd
-                        or 1.0 - r01 * r01 - r02 * r02 - r12 * r12 + 2.0 * r01 * r02 * r12 < npd
-                    ):
-                        reason = "parameter covariance lost positive definiteness"
-        if reason:
-            self._healthy = False
-            self._reason = f"{reason} at step {self._steps}"
-            return False
 
-        self._s = (
+    def _update_position(
+        self, s: tuple[float, ...], x_normal_meas: float, x_tangential_meas: float
+    ) -> tuple[float, ...]:
+        """Estimator 1's update with η = [x⊥, x∥]: two independent scalar updates (C, R_ξ and
+        P_ξ are block diagonal)."""
+        rn, rt = self._cx
+        (
+            a, b, c, e, mu,
+            n00, n01, n11,
+            n22, n23, n24, n33, n34, n44,
+            f0, k, dd,
+            t00, t01, t02, t11, t12, t22,
+        ) = s  # fmt: skip
+        # update with x⊥ (scalar): K = P[:, 0] / S
+        si = 1.0 / (n00 + rn)
+        y = float(x_normal_meas) - a
+        k1 = n01 * si
+        a = a + n00 * si * y
+        b = b + k1 * y
+        # tangential: K = P[:, 0] / S over (x∥, ẋ∥, μ)
+        sj = 1.0 / (n22 + rt)
+        z = float(x_tangential_meas) - c
+        k3 = n23 * sj
+        k4 = n24 * sj
+        # n00 − n00²/S written as n00·R/S: no cancellation when R ≪ P.
+        return (
+            a, b, c + n22 * sj * z, e + k3 * z, mu + k4 * z,
+            n00 * rn * si, n01 * rn * si, n11 - k1 * n01,
+            n22 * rt * sj, n23 * rt * sj, n24 * rt * sj,
+            n33 - k3 * n23, n34 - k3 * n24, n44 - k4 * n24,
+            f0, k, dd,
+            t00, t01, t02, t11, t12, t22,
+        )  # fmt: skip
+
+    def _update_force(self, s: tuple[float, ...], f_normal_meas: float) -> tuple[float, ...]:
+        """Estimator 2's update with f⊥ and C_θ = [1, x̂⊥, ẋ̂⊥] at the current ξ̂."""
+        rth, wsn = self._cf
+        (
             a, b, c, e, mu,
             p00, p01, p11,
             p22, p23, p24, p33, p34, p44,
             f0, k, dd,
             t00, t01, t02, t11, t12, t22,
+        ) = s  # fmt: skip
+        g0 = t00 + t01 * a + t02 * b
+        g1 = t01 + t11 * a + t12 * b
+        g2 = t02 + t12 * a + t22 * b
+        # R_θ plus the variance the estimated regressor x̂⊥ adds, κ̂² P_x⊥ (wsn = 1; 0 = the
+        # plain dual EKF). On a stiff object the encoder's quantisation times κ is several
+        # times the force noise: without this term θ̂ chases it (docs/estimation.md).
+        rv = rth + wsn * (k * k * p00)
+        si = 1.0 / (g0 + g1 * a + g2 * b + rv)
+        y = (float(f_normal_meas) - (f0 + k * a + dd * b)) * si
+        return (
+            a, b, c, e, mu,
+            p00, p01, p11,
+            p22, p23, p24, p33, p34, p44,
+            f0 + g0 * y, k + g1 * y, dd + g2 * y,
+            t00 - g0 * g0 * si, t01 - g0 * g1 * si, t02 - g0 * g2 * si,
+            t11 - g1 * g1 * si, t12 - g1 * g2 * si, t22 - g2 * g2 * si,
         )  # fmt: skip
-        self._contact = contact
-        self._load = load
-        self._steps += 1
+
+    def _commit(self, s: tuple[float, ...]) -> bool:
+        """Store ``s`` if it passes the health check, else freeze at the last good state."""
+        reason = _health(s, self._ck)
+        if reason:
+            self._healthy = False
+            self._reason = f"{reason} at step {self._steps}"
+            return False
+        self._s = s
         return True
+
+    def _commit_period(self, s: tuple[float, ...], contact: bool, load: float) -> bool:
+        """:meth:`_commit` at the end of a period (counted in :attr:`steps`); on divergence the
+        last good estimate keeps the contact decision and load it was made under."""
+        if self._commit(s):
+            self._steps += 1
+            return True
+        self._contact, self._load = contact, load
+        return False
 
     # ------------------------------------------------------------------ read-only view
     @property
@@ -408,6 +492,23 @@ class DualEKF:
     def healthy(self) -> bool:
         """False once a divergence was detected (estimates frozen until :meth:`reset`)."""
         return self._healthy
+
+    def divergence(self) -> Divergence | None:
+        """None while the estimate can be trusted, else why not (no I/O; cheap enough to ask
+        every cycle). "Diverged" means :attr:`healthy` is False (the filter froze itself) or
+        κ̂ or μ̂ left the physical range of ``params.limits`` (docs/estimation.md)."""
+        if not self._healthy:
+            return Divergence("numeric", self._reason)
+        lim = self._params.limits
+        s = self._s
+        if s[15] < lim.min_kappa:
+            return Divergence(
+                "physical", f"κ̂ = {s[15]:.6g} N/m below {lim.min_kappa:g} at step {self._steps}"
+            )
+        lo, hi = lim.mu_range
+        if not lo <= s[4] <= hi:
+            return Divergence("physical", f"μ̂ = {s[4]:.6g} outside [{lo:g}, {hi:g}] at step {self._steps}")
+        return None
 
     @property
     def fault_reason(self) -> str:
@@ -488,7 +589,7 @@ class DualEKF:
     def force_tangential(self) -> float:
         """Model f̂∥ = μ̂ |f̂⊥| s(ẋ̂∥) (0 out of contact)."""
         s = self._s
-        return s[4] * abs(self.force_normal) * _tanh(s[3] * self._c[3])
+        return s[4] * abs(self.force_normal) * _tanh(s[3] * self._cp[3])
 
     @property
     def p_xi_diag(self) -> tuple[float, float, float, float, float]:

@@ -89,6 +89,12 @@ class DivergenceLimits:
     """Positive definiteness test on the correlation-normalised leading minors: a minor below
     ``-pd_tolerance`` counts as lost definiteness (round-off on a near-singular but valid
     covariance stays above it)."""
+    min_kappa: float = 0.0
+    """κ̂ below this (N/m) is unphysical (a surface that pulls the finger in):
+    :meth:`DualEKF.divergence` reports it; the filter itself keeps running."""
+    mu_range: tuple[float, float] = (0.0, 3.0)
+    """μ̂ outside this range is unphysical (rubber on rubber is ~1…2):
+    :meth:`DualEKF.divergence` reports it; the filter itself keeps running."""
 
 
 @dataclass(frozen=True)

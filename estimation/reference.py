@@ -4,10 +4,11 @@ Two ``filterpy.kalman.ExtendedKalmanFilter`` objects, fed by the plain numpy mod
 :mod:`estimation.models`, in the same order as :class:`estimation.dekf.DualEKF`:
 
 1. θ time update (random walk) while the contact model is active;
-2. ξ predict with ``f(ξ̂, u, θ̂)`` and ``A(ξ̂, θ̂)``;
-3. ξ update with η = [x⊥, x∥];
-4. θ update with f⊥,meas and ``C_θ = [1, x̂⊥, ẋ̂⊥]`` at the updated ξ̂ (noise
-   ``R_θ + C_ξ P_ξ C_ξᵀ``, :func:`estimation.models.measurement_noise_theta`).
+2. ξ predict with ``f(ξ̂, u, θ̂)`` and ``A(ξ̂, θ̂)`` (1 and 2: ``predict``, every period);
+3. ξ update with η = [x⊥, x∥] (``update_position``, when the positions are fresh);
+4. θ update (``update_force``, when the force sample is fresh) with f⊥,meas and
+   ``C_θ = [1, x̂⊥, ẋ̂⊥]`` at the updated ξ̂ (noise ``R_θ + C_ξ P_ξ C_ξᵀ``,
+   :func:`estimation.models.measurement_noise_theta`).
 
 It has no divergence handling: it exists to check the algebra, not to run the robot.
 """
@@ -60,6 +61,48 @@ class ReferenceDEKF:
         self._c = models.measurement_c()
         self._contact = p.bilateral
 
+    def predict(
+        self, u_normal: float, u_tangential: float, f_normal_load: float, in_contact: bool = True
+    ) -> None:
+        """Same contract as :meth:`estimation.dekf.DualEKF.predict`: θ and ξ time updates."""
+        p = self.params
+        contact = models.contact_active(p, in_contact)
+        if contact:
+            self.kf_theta.predict()
+        theta = self.kf_theta.x.ravel()
+        load = models.friction_load(p, f_normal_load, in_contact)
+        kf = self.kf_xi
+        kf.theta = theta
+        kf.load = load
+        kf.contact = contact
+        u = np.array([[u_normal], [u_tangential]])
+        kf.F = models.jacobian_a(kf.x, theta, load, contact, p, u)
+        kf.Q = models.process_noise_xi(p, contact)
+        kf.predict(u=u)
+        self._contact = contact
+
+    def update_position(self, x_normal_meas: float, x_tangential_meas: float) -> None:
+        """ξ update with η = [x⊥, x∥] (:meth:`estimation.dekf.DualEKF.update_position`)."""
+        c = self._c
+        self.kf_xi.update(
+            np.array([[x_normal_meas], [x_tangential_meas]]),
+            HJacobian=lambda _x: c,
+            Hx=lambda x: c @ x,
+        )
+
+    def update_force(self, f_normal_meas: float) -> None:
+        """θ update with f⊥ at the current ξ̂ (:meth:`estimation.dekf.DualEKF.update_force`)."""
+        if not self._contact:
+            return
+        kf = self.kf_xi
+        c_theta = models.measurement_c_theta(kf.x)
+        self.kf_theta.update(
+            np.array([[f_normal_meas]]),
+            HJacobian=lambda _t: c_theta,
+            Hx=lambda t: c_theta @ t,
+            R=models.measurement_noise_theta(self.params, self.kf_theta.x, kf.P),
+        )
+
     def step(
         self,
         u_normal: float,
@@ -70,36 +113,9 @@ class ReferenceDEKF:
         in_contact: bool = True,
     ) -> None:
         """Same contract as :meth:`estimation.dekf.DualEKF.step` (without health checks)."""
-        p = self.params
-        contact = models.contact_active(p, in_contact)
-        if contact:
-            self.kf_theta.predict()
-        theta = self.kf_theta.x.ravel()
-        load = models.friction_load(p, f_normal_meas, in_contact)
-
-        kf = self.kf_xi
-        kf.theta = theta
-        kf.load = load
-        kf.contact = contact
-        u = np.array([[u_normal], [u_tangential]])
-        kf.F = models.jacobian_a(kf.x, theta, load, contact, p, u)
-        kf.Q = models.process_noise_xi(p, contact)
-        kf.predict(u=u)
-        c = self._c
-        kf.update(
-            np.array([[x_normal_meas], [x_tangential_meas]]),
-            HJacobian=lambda _x: c,
-            Hx=lambda x: c @ x,
-        )
-        if contact:
-            c_theta = models.measurement_c_theta(kf.x)
-            self.kf_theta.update(
-                np.array([[f_normal_meas]]),
-                HJacobian=lambda _t: c_theta,
-                Hx=lambda t: c_theta @ t,
-                R=models.measurement_noise_theta(p, self.kf_theta.x, kf.P),
-            )
-        self._contact = contact
+        self.predict(u_normal, u_tangential, f_normal_meas, in_contact)
+        self.update_position(x_normal_meas, x_tangential_meas)
+        self.update_force(f_normal_meas)
 
     @property
     def xi(self) -> np.ndarray:

@@ -501,3 +501,90 @@ def test_reopen_friction_resets_only_the_friction_covariance() -> None:
         with pytest.raises(ValueError, match="reopen_friction"):
             f.reopen_friction(bad)
     assert f.healthy
+
+
+# --------------------------------------------------------------------------- predict / update split
+
+
+def _feed_split(filt, rows, pos_fresh, force_fresh) -> None:
+    """Predict every period, update with what is fresh; a stale cycle's inputs are the last
+    fresh ones (what the loop holds over), never the row's own."""
+    x_last, f_last = rows[0][2:4], rows[0][4]
+    for row, pf, ff in zip(rows, pos_fresh, force_fresh, strict=True):
+        if pf:
+            x_last = row[2:4]
+        if ff:
+            f_last = row[4]
+        filt.predict(row[0], row[1], f_last, row[5])
+        if pf:
+            filt.update_position(*x_last)
+        if ff:
+            filt.update_force(f_last)
+
+
+@pytest.mark.parametrize("bilateral", [True, False])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_split_with_dropped_samples_matches_filterpy_reference(bilateral: bool, seed: int) -> None:
+    """Drops of positions and forces (independent, 20 % and 30 %): the scalar predict /
+    update_position / update_force agree with filterpy's predict / update on the same pattern."""
+    rng = np.random.default_rng(10 + seed)
+    params = DekfParams(bilateral=bilateral, xi0=(0.0, 0.1, 0.0, 0.01, 0.3), theta0=(0.5, 800.0, 5.0))
+    rows = _random_inputs(rng, 1500, params.dt, contact_prob=0.8)
+    pos_fresh = (rng.random(len(rows)) > 0.2).tolist()
+    force_fresh = (rng.random(len(rows)) > 0.3).tolist()
+    fast, ref = DualEKF(params), ReferenceDEKF(params)
+    _feed_split(fast, rows, pos_fresh, force_fresh)
+    _feed_split(ref, rows, pos_fresh, force_fresh)
+    assert fast.healthy, fast.fault_reason
+    assert fast.steps == len(rows)  # one step per period, fresh or not
+    np.testing.assert_allclose(
+        fast.xi + fast.theta, np.concatenate([ref.xi, ref.theta]), rtol=1e-9, atol=1e-12
+    )
+    np.testing.assert_allclose(np.array(fast.p_theta()), ref.p_theta, rtol=1e-8, atol=1e-15)
+    np.testing.assert_allclose(np.array(fast.p_xi()), ref.p_xi, rtol=1e-8, atol=1e-15)
+
+
+def test_step_is_predict_then_both_updates_bit_for_bit() -> None:
+    rows = _random_inputs(np.random.default_rng(3), 500, 1e-3, contact_prob=0.7)
+    a, b = DualEKF(DekfParams(bilateral=False)), DualEKF(DekfParams(bilateral=False))
+    for r in rows:
+        assert a.step(*r)
+        assert b.predict(r[0], r[1], r[4], r[5]) and b.update_position(r[2], r[3]) and b.update_force(r[4])
+    assert a.xi + a.theta == b.xi + b.theta
+    assert a.p_xi() == b.p_xi() and a.p_theta() == b.p_theta()
+    assert a.steps == b.steps == len(rows)
+
+
+def test_predict_only_grows_the_covariance_and_keeps_theta() -> None:
+    """No fresh measurement: the time update still runs (P grows by Q), θ̂ stays (random walk)."""
+    f = DualEKF(DekfParams(bilateral=True))
+    _run_some(f)
+    theta, pth, pxi = f.theta, f.p_theta_diag, f.p_xi_diag
+    q = f.params.q_theta
+    assert f.predict(0.5, 0.1, 2.0)
+    assert f.theta == theta
+    assert f.p_theta_diag == pytest.approx(tuple(p + q[i][i] for i, p in enumerate(pth)), rel=1e-12)
+    assert f.p_xi_diag[0] > pxi[0] and f.p_xi_diag[2] > pxi[2]
+
+
+def test_divergence_reports_numeric_faults_and_unphysical_parameters() -> None:
+    f = DualEKF(DekfParams(bilateral=True))
+    _run_some(f)
+    f.load_state((*f.xi[:4], 0.5), f.p_xi(), (0.0, 800.0, 1.0), f.p_theta())
+    assert f.divergence() is None
+    # κ̂ < 0: a surface that would pull the finger in (the filter itself keeps running)
+    f.load_state(f.xi, f.p_xi(), (0.0, -5.0, 1.0), f.p_theta())
+    d = f.divergence()
+    assert d is not None and d.kind == "physical" and "κ̂ = -5" in d.reason
+    assert f.healthy
+    for mu in (-0.01, 3.01):
+        xi = list(f.xi)
+        xi[4] = mu
+        f.load_state(xi, f.p_xi(), (0.0, 800.0, 1.0), f.p_theta())
+        d = f.divergence()
+        assert d is not None and d.kind == "physical" and "μ̂" in d.reason
+    f.reset()
+    assert f.divergence() is None
+    assert not f.step(0.0, 0.0, math.nan, 0.0, 1.0)
+    d = f.divergence()
+    assert d is not None and d.kind == "numeric" and d.reason == f.fault_reason != ""
