@@ -4,6 +4,9 @@
   the robot; docs/conventions.md).
 * φ = −KP e − KD ė with e = x̂ − r.
 * ũ = sat_M(u) on each axis; a flag per axis says when the saturation was active.
+
+:meth:`InteractionController.for_setpoint` applies an action's setpoint: the law above, or
+along ⊥ no force (free flight) or force mode u⊥ = sat_M(f_cmd − c ẋ̂⊥) (no position feedback, no ι).
 """
 
 from __future__ import annotations
@@ -11,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hman_driver.config.schema import ControllerConfig
+
+from .actions.base import Setpoint
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,3 +62,26 @@ class InteractionController:
         un, ut = i_n + p_n, i_t + p_t
         sn, st = saturate(un, self.m[0]), saturate(ut, self.m[1])
         return ControlOutput(sn, st, i_n, i_t, p_n, p_t, sn != un, st != ut)
+
+    def for_setpoint(
+        self,
+        x: tuple[float, float],
+        xd: tuple[float, float],
+        sp: Setpoint,
+        f_hat: tuple[float, float],
+        feed_forward: bool = True,
+    ) -> tuple[ControlOutput, float]:
+        """The control law for an action's setpoint: (the interaction law's output, u⊥ to send).
+
+        u⊥ is the law's unless the setpoint asks for free flight (0) or force mode
+        (``sp.force_normal`` − c ẋ̂⊥, c = ``sp.force_damping`` or KD⊥, saturated at M⊥); u∥ is
+        always the law's ``out.u_tangential``."""
+        out = self(
+            x, xd, (sp.r_normal, sp.r_tangential), (sp.rd_normal, sp.rd_tangential), f_hat, feed_forward
+        )
+        if sp.free_normal:
+            return out, 0.0
+        if sp.force_normal is not None:
+            c = self.kd[0] if sp.force_damping is None else sp.force_damping
+            return out, saturate(sp.force_normal - c * xd[0], self.m[0])
+        return out, out.u_normal

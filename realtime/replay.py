@@ -1,46 +1,47 @@
 """``hman replay``: run the estimator again on a recording's measurements.
 
-The DEKF gets exactly what the loop fed it (mirroring :meth:`realtime.trial.Trial.run`): on every
-cycle whose drive TPDOs arrived, ``step(u⊥, u∥, x⊥ − origin, x∥, f⊥, f⊥ > contact_force_n)`` with
-``u`` the command sent ``loop.actuation_delay_cycles + 1`` cycles before (the one acting over the
-period just ended), and, when the surface search ends, the re-base of
-:func:`realtime.trial.rebase` from the recorded context (surface x⊥, probe κ). With the recorded (effective) config this
-reproduces the recorded θ̂ and μ̂ bit for bit; with another config it shows what that estimator
-would have made of the same trial (open loop: the commands stay the recorded ones).
+The DEKF gets exactly what the loop fed it, through the loop's own
+:class:`realtime.feed.EstimatorFeed`: every cycle a predict with the command that acted over the
+period just ended, the position update when the recorded ``drives_fresh`` says the TPDOs arrived,
+the force update when ``force_fresh`` says the sample arrived; between actions the re-base on the
+surface (from the recorded context: surface x⊥, probe κ) and the μ̂ re-open. With the recorded
+(effective) config this reproduces the recorded θ̂ and μ̂ bit for bit; with another config it
+shows what that estimator would have made of the same trial (open loop: the commands stay the
+recorded ones).
 """
 
 from __future__ import annotations
 
-import collections
 import math
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
 
-from estimation import DualEKF
 from hman_driver.config import HManConfig
 from hman_driver.config.loader import load_dataclass
 from recognition.recording import RESOLVED_CONFIG, Recording, RecordingError
 
 from .actions import ActionError, Context
+from .feed import EstimatorFeed
 from .record import COLUMNS, INDEX, Series
-from .trial import dekf_params, rebase, reopens_friction, summarize
+from .trial import summarize
 
 ESTIMATES = ("f0", "kappa", "d", "mu")
-INPUTS = ("u_n", "u_t", "x_n", "x_t", "f_n", "drives_fresh")
+INPUTS = ("u_n", "u_t", "x_n", "x_t", "f_n", "drives_fresh", "force_fresh")
 
 
 @dataclass
 class ReplayResult:
     cycles: int
-    steps: int
+    steps: int  # DEKF position updates (cycles whose drive TPDOs arrived); every cycle predicts
     config_source: str
     recorded: dict[str, np.ndarray]
     replayed: dict[str, np.ndarray]
     max_abs_diff: dict[str, float]
     estimates_recorded: dict[str, float] = field(default_factory=dict)
     estimates_replayed: dict[str, float] = field(default_factory=dict)
+    force_updates: int = 0  # cycles whose force sample arrived (θ updated if in contact)
     incomplete: str = ""  # why the replay cannot be exact (missing cycles …), "" if it can
 
     @property
@@ -110,16 +111,12 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
     cyc = rec["cycle"][:n]
     if n and np.any(np.diff(cyc) != 1):
         incomplete = "cycles are missing from the recording: the replay cannot follow the loop exactly"
-    # What Trial.run does with the estimator, step for step:
-    params = dekf_params(cfg)
-    dekf = DualEKF(params)
-    contact_n = cfg.estimator.contact_force_n
-    search_done_rebases = cfg.estimator.rebase_on_surface
+    # What Trial.run does with the estimator, step for step: the same feed.
+    feed = EstimatorFeed(cfg)
     threshold = cfg.actions.surface_search.force_threshold_n
-    # the command that acted over the period just ended was sent actuation_delay_cycles + 1 ago
-    u_acting = collections.deque([(0.0, 0.0)] * (cfg.loop.actuation_delay_cycles + 1))
     un, ut, xn, xt, fn = (cols[c].tolist() for c in ("u_n", "u_t", "x_n", "x_t", "f_n"))
-    fresh = (cols["drives_fresh"] == 1.0).tolist()
+    drives_fresh = (cols["drives_fresh"] == 1.0).tolist()
+    force_fresh = (cols["force_fresh"] == 1.0).tolist()
     action = rec["action"][:n].tolist()
     cycles = cyc.tolist()
     seq = rec.sequence
@@ -127,44 +124,29 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
     ci = 0
     surface_x: float | None = None
     kappa_probe: float | None = None
-    origin = 0.0
     out = np.empty((n, 4))
-    steps = 0
     for k in range(n):
         # the context as the actions left it at the end of the previous cycle
         while ci < len(changes) and changes[ci][0] < cycles[k]:
             _, surface_x, kappa_probe = changes[ci]
             ci += 1
-        prev = int(action[k - 1]) if k else -1
-        if (
-            k
-            and action[k] != action[k - 1]
-            and 0 <= prev < len(seq)
-            and seq[prev] == "surface_search"
-            and search_done_rebases
-        ):
+        if k and action[k] != action[k - 1]:  # the loop switched actions at the end of cycle k − 1
             ctx = Context(surface_x=surface_x, kappa_probe=kappa_probe, contact_force_n=threshold)
-            try:
-                dekf = rebase(dekf, params, ctx, cfg)
-                origin = ctx.surface()
-            except ActionError:  # the loop would have stopped here: no surface known
-                incomplete = "the recording has no surface for the estimator's re-base"
-        if (
-            k
-            and action[k] != action[k - 1]
-            and 0 <= int(action[k]) < len(seq)
-            and reopens_friction(seq[int(action[k])], cfg)
-        ):
-            dekf.reopen_friction()
-        u_act = u_acting[0]
-        if fresh[k]:
-            f = fn[k]
-            dekf.step(u_act[0], u_act[1], xn[k] - origin, xt[k], f, f > contact_n)
-            steps += 1
-        u_acting.popleft()
-        u_acting.append((un[k], ut[k]))
+            prev, nxt = int(action[k - 1]), int(action[k])
+            if 0 <= prev < len(seq):
+                try:
+                    feed.finished(seq[prev], ctx, 0.0)
+                except ActionError:  # the loop would have stopped here: no surface known
+                    incomplete = "the recording has no surface for the estimator's re-base"
+            if 0 <= nxt < len(seq):
+                feed.starting(seq[nxt], ctx, 0.0)
+        feed.measure(xn[k], xt[k], fn[k], drives_fresh[k], force_fresh[k])
+        feed.sent(un[k], ut[k])
+        dekf = feed.dekf
         th = dekf.theta
         out[k] = (th[0], th[1], th[2], dekf.mu)
+    steps = sum(drives_fresh)  # position updates (every cycle is a predict)
+    force_updates = sum(force_fresh)
     replayed = {name: out[:, i] for i, name in enumerate(ESTIMATES)}
     recorded = {name: rec[name][:n] for name in ESTIMATES}
     diff = {}
@@ -181,6 +163,7 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
     return ReplayResult(
         cycles=n,
         steps=steps,
+        force_updates=force_updates,
         config_source=config_source,
         recorded=recorded,
         replayed=replayed,
@@ -194,7 +177,8 @@ def replay(rec: Recording, cfg: HManConfig | None = None, config_source: str = "
 def table(res: ReplayResult) -> list[str]:
     """Report lines."""
     lines = [
-        f"replay: {res.cycles} cycles, {res.steps} DEKF steps, config {res.config_source}",
+        f"replay: {res.cycles} cycles (DEKF predicts), {res.steps} position and {res.force_updates} force "
+        f"updates, config {res.config_source}",
         f"{'':8s} {'max |Δ| over the trial':>24s} {'final recorded':>16s} {'final replayed':>16s}",
     ]
     for name in ESTIMATES:

@@ -1,87 +1,39 @@
 """A trial: a sequence of exploration actions on one object, run by the fixed-rate loop.
 
-One cycle: wait for the deadline → SYNC + force request → collect TPDOs and force frames (with a
-per-cycle timeout) → supervisor → DEKF (+ restitution during a tap) → controller → RPDOs.
-Every cycle's lateness and compute time are measured; the run ends with a timing summary.
+One cycle (:meth:`Trial.run`): wait for the deadline → SYNC + force request → collect TPDOs and
+force frames (with a per-cycle timeout) → :meth:`Trial._supervise` → the estimator feed
+(:class:`realtime.feed.EstimatorFeed`, shared with ``hman replay``) → the action sequencer's
+setpoint (+ restitution during a tap) → the controller's law for that setpoint → RPDOs → the
+record row (:data:`realtime.record.RECORD`) → between actions the re-base / re-open. Every
+cycle's lateness and compute time are measured; the run ends with a timing summary.
 """
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import math
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from estimation import DekfParams, DualEKF, RestitutionEstimator, RestitutionResult
 from hman_driver.config.schema import HManConfig
-from hman_driver.robot import Command, HMan
+from hman_driver.robot import Command, HMan, RobotState
 
 from . import rtsetup
-from .actions import Action, ActionError, Context, Sliding, SurfaceSearch, build
+from .actions import Action, ActionError, Context, SurfaceSearch, build
+from .actions.sequencer import Sequencer
 from .clock import Pace, Pacer
-from .controller import InteractionController, saturate
+from .controller import InteractionController
+from .feed import EstimatorFeed, dekf_params, rebase, reopens_friction
 from .record import Series, make_row
 from .stats import CycleTimer, TimingSummary
 from .supervisor import SafetyStop, Supervisor
 
+__all__ = ["Trial", "TrialResult", "dekf_params", "rebase", "reopens_friction", "summarize", "window_mean"]
+
 FLAT_OUT_TIMEOUT_S = 0.5  # lockstep: a cycle's frames always come, however slow the emulator
-
-
-def dekf_params(cfg: HManConfig) -> DekfParams:
-    """The estimator's parameters from the stack config."""
-    e, p = cfg.estimator, cfg.plant
-    return DekfParams(
-        mass_normal=p.mass_normal_kg,
-        mass_tangential=p.mass_tangential_kg,
-        dt=cfg.period_s,
-        xi0=(0.0, 0.0, 0.0, 0.0, e.mu0),
-        theta0=e.theta0,
-        p_xi0=e.p_xi0,
-        p_theta0=e.p_theta0,
-        q_xi=e.q_xi,
-        r_xi=e.r_xi,
-        q_theta=e.q_theta,
-        r_theta=e.r_theta,
-        friction_velocity_eps=e.friction_velocity_eps_m_per_s,
-        bilateral=e.bilateral,
-    )
-
-
-def reopens_friction(action_name: str, cfg: HManConfig) -> bool:
-    """Whether starting this action re-opens μ̂'s covariance (:meth:`DualEKF.reopen_friction`,
-    before the next step): the loop and ``hman replay`` both ask here, so they cannot differ."""
-    return action_name == Sliding.name and cfg.estimator.reopen_friction_on_sliding
-
-
-def rebase(dekf: DualEKF, params: DekfParams, ctx: Context, cfg: HManConfig) -> DualEKF:
-    """A DEKF for the rest of the trial, in the surface frame and scaled to the probed object.
-
-    θ = [F0, κ, d] is observed through f⊥ = F0 + κ x⊥ + d ẋ⊥. Far from the origin F0 ≈ −κ x0 is
-    huge and tied to κ, and the paper's prior P_θ0 = 5·I (for κ ≈ 1000 N/m) cannot reach the
-    10²…10⁵ N/m of real objects in a trial. So once the surface is found: x⊥ is measured from it
-    (F0 becomes the small force at the surface point), θ restarts from the probe's κ with a prior
-    and a random walk scaled to it, and ξ carries over, shifted. The state block is unchanged.
-    """
-    origin = ctx.surface()
-    kp = ctx.kappa_probe if ctx.kappa_probe and ctx.kappa_probe > 0 else max(dekf.kappa, 100.0)
-    d_scale = 2.0 * math.sqrt(kp * params.mass_normal)  # critical damping of the contact
-    e = cfg.estimator
-    f0 = ctx.contact_force_n  # the surface point was taken where f⊥ crossed the threshold
-    theta0 = (f0, kp, 0.1 * d_scale)
-    p_theta0 = ((1.0, 0.0, 0.0), (0.0, (e.rebase_kappa_std * kp) ** 2, 0.0), (0.0, 0.0, d_scale**2))
-    q = e.q_theta
-    # the random walk keeps its relative size: the paper's values are for κ = 1000, d ≈ 63
-    q_theta = (q[0], q[1] * (kp / 1000.0) ** 2, q[2] * (d_scale / 63.0) ** 2)
-    # the divergence bound on the covariances scales with the prior too
-    limits = replace(params.limits, max_variance=max(params.limits.max_variance, 100.0 * p_theta0[1][1]))
-    new = DualEKF(replace(params, theta0=theta0, p_theta0=p_theta0, q_theta=q_theta, limits=limits))
-    xi = list(dekf.xi)
-    xi[0] -= origin
-    new.load_state(xi, dekf.p_xi(), theta0, p_theta0)
-    return new
 
 
 @dataclass
@@ -133,8 +85,7 @@ class Trial:
         self.on_cycle = on_cycle
         self.status = status if status is not None and getattr(status, "isatty", lambda: False)() else None
         self.realtime_measures = realtime_measures and pace == "realtime"
-        self.params = dekf_params(cfg)
-        self.dekf = DualEKF(self.params)
+        self.feed = EstimatorFeed(cfg)
         self.controller = InteractionController(cfg.controller)
         self.supervisor = Supervisor(cfg.safety, robot.node_ids)
         self.ctx = Context(contact_force_n=cfg.actions.surface_search.force_threshold_n)
@@ -142,31 +93,29 @@ class Trial:
             cfg.plant.mass_normal_kg, cfg.period_s, cfg.actions.surface_search.force_threshold_n
         )
 
+    @property
+    def dekf(self) -> DualEKF:
+        """The current DEKF (the re-base replaces it: read it here, do not keep it)."""
+        return self.feed.dekf
+
+    @property
+    def params(self) -> DekfParams:
+        """The DEKF's parameters from the config (before any re-base)."""
+        return self.feed.params
+
     def run(self, max_cycles: int | None = None) -> TrialResult:
-        cfg, robot, dekf, ctrl, ctx = self.cfg, self.robot, self.dekf, self.controller, self.ctx
-        period = cfg.period_s
+        """Run the actions to their end, a safety stop, Ctrl-C or ``max_cycles``; the robot is
+        left with zero torque applied (the caller shuts the drives down)."""
+        cfg, robot, feed, ctx, ctrl = self.cfg, self.robot, self.feed, self.ctx, self.controller
         timeout = cfg.loop.cycle_timeout_s if self.pace == "realtime" else FLAT_OUT_TIMEOUT_S
-        contact_n = cfg.estimator.contact_force_n
-        kd_n, m_n = cfg.controller.kd_ns_per_m[0], cfg.controller.saturation_n[0]
-        pacer = Pacer(period, self.pace, cfg.loop.spin_s)
-        timer = CycleTimer(period, 1 << 16)
+        pacer = Pacer(cfg.period_s, self.pace, cfg.loop.spin_s)
+        timer = CycleTimer(cfg.period_s, 1 << 16)
+        seq = Sequencer(self.actions)
         rows: list[tuple[float, ...]] = []
         append = rows.append
         on_cycle = self.on_cycle
-        if self.realtime_measures:
-            rt = rtsetup.apply(cfg.loop.realtime_priority, cfg.loop.cpu, cfg.loop.lock_memory)
-        else:
-            rt = None
-            rtsetup.pause_gc()  # flat out too: a gen-2 pass over the records stalls the loop
+        rt = self._realtime_on()
         status, reason = "completed", ""
-        # The DEKF predicts with the command that acted over the period just ended: with a
-        # synchronous RPDO that is the one sent `actuation_delay_cycles` cycles before the last.
-        origin = 0.0  # the DEKF's x⊥ origin: the home pose, then the surface once found
-        u_acting = collections.deque([Command()] * (cfg.loop.actuation_delay_cycles + 1))
-        ai = 0
-        action = self.actions[0]
-        started = False
-        windows: dict[str, list[float]] = {}
         perf = time.perf_counter
         wall0 = time.time() - perf()
         next_status = 0.0
@@ -180,60 +129,26 @@ class Trial:
                 robot.sync()
                 st = robot.read(t_wake + timeout)
                 t = st.t
-                self.supervisor.check(st, robot.lost_drives(t_wake))
-                in_contact = st.force_normal > contact_n
-                u_act = u_acting[0]
-                if st.drives_fresh:
-                    dekf.step(
-                        u_act.u_normal,
-                        u_act.u_tangential,
-                        st.x_normal - origin,
-                        st.x_tangential,
-                        st.force_normal,
-                        in_contact,
-                    )
-                healthy = dekf.healthy
-                if healthy:
-                    x = (dekf.x_normal + origin, dekf.x_tangential)
-                    xd = (dekf.v_normal, dekf.v_tangential)
-                    fh = (dekf.force_normal, dekf.force_tangential)
-                    theta = dekf.theta
-                    ctx.f0_hat, ctx.kappa_hat = theta[0], theta[1]
-                else:  # never feed a diverged estimate to the controller
-                    x, xd, fh = (st.x_normal, st.x_tangential), (st.v_normal, st.v_tangential), (0.0, 0.0)
-                    theta = dekf.theta
-                ctx.estimator_ok = healthy
-                if not started:
-                    action.begin(t, st, ctx)
-                    windows[action.name] = [t, t]
-                    started = True
-                sp = action.step(t, st, ctx)
-                if getattr(action, "measuring", False):  # a tap's approach, impact and retract
-                    if action.measured is None:  # a new tap (a trial may tap twice): a new estimate
-                        self.restitution.reset()
-                    res = self.restitution.update(t, st.x_normal, st.v_normal, st.force_normal)
-                    action.measured = res is not None  # the tap stays free until the estimate is in
-                out = ctrl(
-                    x, xd, (sp.r_normal, sp.r_tangential), (sp.rd_normal, sp.rd_tangential), fh, healthy
+                self._supervise(st, t_wake)
+                in_contact = feed.measure(
+                    st.x_normal, st.x_tangential, st.force_normal, st.drives_fresh, st.force_fresh
                 )
-                if sp.free_normal:
-                    un = 0.0
-                elif sp.force_normal is not None:
-                    c = kd_n if sp.force_damping is None else sp.force_damping
-                    un = saturate(sp.force_normal - c * xd[0], m_n)
-                else:
-                    un = out.u_normal
+                dekf = feed.dekf
+                healthy, x, xd, fh, theta = self._estimates(dekf, st)
+                action = seq.current
+                sp = seq.setpoint(t, st, ctx)
+                if getattr(action, "measuring", False):  # a tap's approach, impact and retract
+                    self._measure_tap(action, t, st)
+                out, un = ctrl.for_setpoint(x, xd, sp, fh, healthy)
                 u_sent = robot.write(Command(un, out.u_tangential))
-                u_acting.popleft()
-                u_acting.append(u_sent)
+                feed.sent(u_sent.u_normal, u_sent.u_tangential)
                 pxi, pth, xi = dekf.p_xi_diag, dekf.p_theta_diag, dekf.xi
-                w = st.wrench
                 # The cycle's work ends here; what follows is the record's bookkeeping.
                 compute = perf() - t_wake
                 timer.record(lateness, compute)
                 row = make_row(
-                    t, wall0 + t_wake, lateness, compute, st, w, xi, origin, theta, pxi, pth, fh, sp,
-                    u_sent, out, ai, in_contact, healthy,
+                    t, wall0 + t_wake, lateness, compute, st, st.wrench, xi, feed.origin, theta, pxi, pth,
+                    fh, sp, u_sent, out, seq.index, in_contact, healthy,
                 )  # fmt: skip
                 append(row)
                 if on_cycle is not None:
@@ -242,25 +157,8 @@ class Trial:
                 if self.status is not None and t_wake >= next_status:
                     next_status = t_wake + 0.1
                     self._status_line(action, t, theta, dekf.mu, lateness)
-                if sp.done:
-                    windows[action.name][1] = t
-                    if isinstance(action, SurfaceSearch) and cfg.estimator.rebase_on_surface:
-                        dekf = self.dekf = rebase(dekf, self.params, ctx, cfg)
-                        origin = ctx.surface()
-                        ctx.event(
-                            t,
-                            "estimator",
-                            f"θ re-based on the surface at x⊥ = {origin:.5f} m, "
-                            f"κ0 = {dekf.theta[1]:.0f} N/m from the probe",
-                        )
-                    ai += 1
-                    if ai >= len(self.actions):
-                        break
-                    action = self.actions[ai]
-                    started = False
-                    if reopens_friction(action.name, cfg):
-                        dekf.reopen_friction()
-                        ctx.event(t, "estimator", f"μ re-opened for the sliding (μ̂ = {dekf.mu:.3f})")
+                if sp.done and not self._next_action(seq, t):
+                    break
                 if max_cycles is not None and n >= max_cycles:
                     status, reason = "aborted", f"stopped after max_cycles = {max_cycles}"
                     break
@@ -271,29 +169,94 @@ class Trial:
             status, reason = "aborted", "interrupted (Ctrl-C)"
             ctx.event(rows[-1][0] if rows else 0.0, "supervisor", reason)
         finally:
-            # zero torque until the caller shuts down; if even that fails, its shutdown still runs
-            with contextlib.suppress(Exception):
-                robot.write(Command())
-            if rt is not None:
-                rtsetup.release(rt)  # affinity, policy, memory lock as they were
-            else:
-                rtsetup.resume_gc()
-            if self.status is not None:
-                self.status.write("\n")
-        if windows and action.name in windows and windows[action.name][1] == windows[action.name][0] and rows:
-            windows[action.name][1] = rows[-1][0]
-        series = Series(rows)
+            self._release(rt)
+        windows = seq.close(rows[-1][0] if rows else None)
+        return self._result(status, reason, rows, timer.summary(pacer.skipped), windows, rt)
+
+    # ------------------------------------------------------------------ the cycle's steps
+    def _supervise(self, st: RobotState, t_wake: float) -> None:
+        """The supervisor's look at this cycle's state (raises SafetyStop to end the trial)."""
+        self.supervisor.check(st, self.robot.lost_drives(t_wake))
+
+    def _estimates(
+        self, dekf: DualEKF, st: RobotState
+    ) -> tuple[
+        bool, tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float, float]
+    ]:
+        """(healthy, x, ẋ, f̂, θ̂) for the controller and the record; the actions' view of θ̂ in
+        ``ctx``. A diverged estimate is never fed to the controller: measured x, ẋ, no f̂."""
+        healthy = dekf.healthy
+        theta = dekf.theta
+        ctx = self.ctx
+        ctx.estimator_ok = healthy
+        if healthy:
+            ctx.f0_hat, ctx.kappa_hat = theta[0], theta[1]
+            return (
+                True,
+                (dekf.x_normal + self.feed.origin, dekf.x_tangential),
+                (dekf.v_normal, dekf.v_tangential),
+                (dekf.force_normal, dekf.force_tangential),
+                theta,
+            )
+        return False, (st.x_normal, st.x_tangential), (st.v_normal, st.v_tangential), (0.0, 0.0), theta
+
+    def _measure_tap(self, action: Action, t: float, st: RobotState) -> None:
+        """The restitution side channel while a tap measures."""
+        if action.measured is None:  # type: ignore[attr-defined]  # a new tap: a new estimate
+            self.restitution.reset()
+        res = self.restitution.update(t, st.x_normal, st.v_normal, st.force_normal)
+        action.measured = res is not None  # type: ignore[attr-defined]  # free until the estimate is in
+
+    def _next_action(self, seq: Sequencer, t: float) -> bool:
+        """The running action is done: re-base after the surface search, start the next action
+        (re-opening μ̂ for a sliding). False when the sequence is through."""
+        self.feed.finished(seq.current.name, self.ctx, t)
+        nxt = seq.advance(t)
+        if nxt is None:
+            return False
+        self.feed.starting(nxt.name, self.ctx, t)
+        return True
+
+    def _realtime_on(self) -> rtsetup.RtReport | None:
+        if self.realtime_measures:
+            return rtsetup.apply(
+                self.cfg.loop.realtime_priority, self.cfg.loop.cpu, self.cfg.loop.lock_memory
+            )
+        rtsetup.pause_gc()  # flat out too: a gen-2 pass over the records stalls the loop
+        return None
+
+    def _release(self, rt: rtsetup.RtReport | None) -> None:
+        """Zero torque until the caller shuts down (if even that fails, its shutdown still
+        runs); the real-time measures undone; the status line ended."""
+        with contextlib.suppress(Exception):
+            self.robot.write(Command())
+        if rt is not None:
+            rtsetup.release(rt)  # affinity, policy, memory lock as they were
+        else:
+            rtsetup.resume_gc()
+        if self.status is not None:
+            self.status.write("\n")
+
+    def _result(
+        self,
+        status: str,
+        reason: str,
+        rows: list[tuple[float, ...]],
+        timing: TimingSummary,
+        windows: dict[str, tuple[float, float]],
+        rt: rtsetup.RtReport | None,
+    ) -> TrialResult:
         result = TrialResult(
             status=status,
             reason=reason,
             actions=self.names,
-            timing=timer.summary(pacer.skipped),
-            series=series,
+            timing=timing,
+            series=Series(rows),
             restitution=self.restitution.result,
             estimates={},
-            events=ctx.events,
+            events=self.ctx.events,
             rt=rt.lines() if rt else [],
-            action_windows={k: (v[0], v[1]) for k, v in windows.items()},
+            action_windows=windows,
         )
         result.estimates = summarize(result)
         return result

@@ -79,3 +79,24 @@ def test_exactly_at_the_limit_is_not_flagged() -> None:
     out = InteractionController(CFG)(ZERO, ZERO, (0.015, 0.0), ZERO, ZERO)
     assert out.u_normal == pytest.approx(15.0)
     assert not out.saturated_normal
+
+
+def test_for_setpoint_position_free_and_force_modes() -> None:
+    from realtime.actions.base import Setpoint
+
+    c = InteractionController(CFG)
+    x, xd = (0.001, 0.002), (0.01, 0.0)
+    # position mode: u⊥ is the law's (φ⊥ = −1000·(0.001 − 0.003) − 200·(0.01 − 0.02) = 4 N)
+    out, un = c.for_setpoint(x, xd, Setpoint(0.003, 0.02, 0.004, 0.01), ZERO)
+    assert un == out.u_normal == pytest.approx(4.0)
+    # free flight along ⊥: no force, ∥ still controlled
+    out, un = c.for_setpoint(x, xd, Setpoint(0.003, 0.02, 0.004, 0.01, free_normal=True), ZERO)
+    assert un == 0.0 and out.u_tangential == pytest.approx(1.3)
+    # force mode with KD⊥: 2 N − 200 N·s/m · 0.01 m/s = 0 N; with c = 30: 2 − 0.3 = 1.7 N
+    out, un = c.for_setpoint(x, xd, Setpoint(0.0, 0.0, 0.004, 0.01, force_normal=2.0), (5.0, 0.0))
+    assert un == pytest.approx(0.0)
+    out, un = c.for_setpoint(x, xd, Setpoint(0.0, 0.0, 0.0, 0.0, force_normal=2.0, force_damping=30.0), ZERO)
+    assert un == pytest.approx(1.7)
+    # force mode saturates at M⊥ = 15 N
+    out, un = c.for_setpoint(x, (-1.0, 0.0), Setpoint(0.0, 0.0, 0.0, 0.0, force_normal=2.0), ZERO)
+    assert un == 15.0

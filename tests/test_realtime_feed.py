@@ -1,0 +1,112 @@
+"""The estimator feed shared by Trial.run and hman replay: predict every period, update only with
+fresh measurements; the action sequencer's windows."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from estimation.reference import ReferenceDEKF
+from hman_driver.config import load_config
+from realtime.actions.base import Action, Context, Setpoint
+from realtime.actions.sequencer import Sequencer
+from realtime.feed import EstimatorFeed
+
+# no actuation delay: the command sent in the previous cycle is the one that acted
+CFG = load_config(overrides={"estimator": {"bilateral": False}, "loop": {"actuation_delay_cycles": 0}})
+
+
+def _contact_inputs(n: int, seed: int = 0) -> list[tuple[float, float, float, float]]:
+    """(u⊥, x⊥, x∥, f⊥) of a finger pressed into a Kelvin–Voigt surface (κ 800 N/m, d 5 N·s/m,
+    F0 0.5 N), oscillating 3 mm at 8 Hz: always in contact (f⊥ > 0.5 N)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for i in range(n):
+        t = i * CFG.period_s
+        x = 0.004 + 0.003 * math.sin(2 * math.pi * 8.0 * t)
+        v = 0.003 * 2 * math.pi * 8.0 * math.cos(2 * math.pi * 8.0 * t)
+        f = 0.5 + 800.0 * x + 5.0 * v + 0.02 * float(rng.standard_normal())
+        rows.append((f, x, 1e-4 * t, f))
+    return rows
+
+
+def _run(rows, force_fresh, stale_offset: float) -> list[tuple[float, float, float]]:
+    """θ̂ after each cycle; a stale cycle gets the last fresh f⊥ + ``stale_offset``."""
+    feed = EstimatorFeed(CFG)
+    out = []
+    f_last = rows[0][3]
+    for (u, x, xt, f), fresh in zip(rows, force_fresh, strict=True):
+        if fresh:
+            f_last = f
+        feed.measure(x, xt, f if fresh else f_last + stale_offset, True, fresh)
+        feed.sent(u, 0.0)
+        out.append(feed.dekf.theta)
+    return out
+
+
+def test_held_over_force_is_not_counted_as_a_new_sample() -> None:
+    """Force samples dropped on 40 % of the cycles: θ̂ matches filterpy's predict every period /
+    update only with the fresh samples, and does not depend on the value held over."""
+    rows = _contact_inputs(1500)
+    fresh = (np.random.default_rng(1).random(len(rows)) > 0.4).tolist()
+    held = _run(rows, fresh, 0.0)
+    other = _run(rows, fresh, 3.0)  # a different stale value (still in contact)
+    assert held == other
+    ref = ReferenceDEKF(EstimatorFeed(CFG).params)
+    u_prev = (0.0, 0.0)
+    f_last = rows[0][3]
+    for (u, x, xt, f), fr in zip(rows, fresh, strict=True):
+        f_last = f if fr else f_last
+        ref.predict(u_prev[0], u_prev[1], f_last, f_last > CFG.estimator.contact_force_n)
+        ref.update_position(x, xt)
+        if fr:
+            ref.update_force(f)
+        u_prev = (u, 0.0)
+    np.testing.assert_allclose(held[-1], ref.theta, rtol=1e-9)
+
+
+def test_missing_positions_still_predict() -> None:
+    """Drive TPDOs missing: the time update still runs every period (steps counts periods) and
+    the covariance of x̂⊥ grows instead of standing still."""
+    rows = _contact_inputs(300)
+    feed = EstimatorFeed(CFG)
+    for u, x, xt, f in rows[:200]:
+        feed.measure(x, xt, f, True, True)
+        feed.sent(u, 0.0)
+    p_before = feed.dekf.p_xi_diag[0]
+    for u, x, xt, f in rows[200:]:
+        feed.measure(x, xt, f, False, False)
+        feed.sent(u, 0.0)
+    assert feed.dekf.steps == 300
+    assert feed.dekf.p_xi_diag[0] > 10 * p_before
+
+
+class _Once(Action):
+    name = "once"
+
+    def step(self, t: float, st, ctx: Context) -> Setpoint:  # type: ignore[no-untyped-def]
+        return Setpoint(0.0, 0.0, 0.0, 0.0, done=t >= self.t0 + 0.002)
+
+
+class _Twice(_Once):
+    name = "twice"
+
+
+def test_sequencer_begins_advances_and_closes_windows() -> None:
+    seq = Sequencer([_Once(), _Twice()])
+    ctx = Context()
+    t = 0.0
+    while True:
+        sp = seq.setpoint(t, None, ctx)  # type: ignore[arg-type]
+        if sp.done and seq.advance(t) is None:
+            break
+        t = round(t + 0.001, 6)
+    assert seq.index == 1
+    assert seq.close(t) == {"once": (0.0, 0.002), "twice": (0.003, 0.005)}
+    cut = Sequencer([_Once()])
+    cut.setpoint(0.0, None, Context())  # type: ignore[arg-type]
+    assert cut.close(0.001) == {"once": (0.0, 0.001)}  # cut short: ends at the last cycle
+    with pytest.raises(ValueError, match="at least one action"):
+        Sequencer([])
