@@ -91,10 +91,12 @@ class DivergenceLimits:
     covariance stays above it)."""
     min_kappa: float = 0.0
     """κ̂ below this (N/m) is unphysical (a surface that pulls the finger in):
-    :meth:`DualEKF.divergence` reports it; the filter itself keeps running."""
+    :meth:`DualEKF.divergence` reports it; the filter itself keeps running (nominal trials dip
+    below 0 before the re-base: docs/estimation.md, "Divergence handling")."""
     mu_range: tuple[float, float] = (0.0, 3.0)
     """μ̂ outside this range is unphysical (rubber on rubber is ~1…2):
-    :meth:`DualEKF.divergence` reports it; the filter itself keeps running."""
+    :meth:`DualEKF.divergence` reports it; the filter itself keeps running (nominal trials leave
+    it transiently: docs/estimation.md, "Divergence handling")."""
 
 
 @dataclass(frozen=True)
