@@ -110,3 +110,64 @@ def test_sequencer_begins_advances_and_closes_windows() -> None:
     assert cut.close(0.001) == {"once": (0.0, 0.001)}  # cut short: ends at the last cycle
     with pytest.raises(ValueError, match="at least one action"):
         Sequencer([])
+
+
+def test_replay_is_bit_exact_with_dropped_force_samples(tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The built-in emulator's sensor leaves every 4th gauge request in contact unanswered: the
+    loop holds the force over (force_fresh 0 in the recording) and the replay, through the same
+    feed, still reproduces θ̂ and μ̂ bit for bit."""
+    import argparse
+
+    import realtime.trial
+
+    # a lost reply costs the cycle timeout: lockstep answers at once, so 10 ms is plenty
+    monkeypatch.setattr(realtime.trial, "FLAT_OUT_TIMEOUT_S", 0.01)
+
+    from realtime.cli.common import target
+    from realtime.record import COLUMNS
+    from realtime.replay import replay
+    from realtime.trial import Trial
+    from realtime.trial_meta import config_attachments, trial_metadata
+    from recognition.recording import Recorder, load
+    from sim_backend.nodes.netft import OP_READ_GAUGES
+
+    path = tmp_path / "drops.mcap"
+    cfg = load_config(
+        overrides={"actions": {"indentation": {"duration_s": 1.0}}, "drives": {"heartbeat_timeout_s": 2.0}}
+    )
+    args = argparse.Namespace(interface=None, channel=None, object="sponge", seed=3, trial=1, config=None)
+    with target(args, cfg) as tgt:
+        sensor = tgt.emulator.netft
+        on_frame, requests = sensor.on_frame, [0]
+
+        def dropping(opcode: int, data: bytes, f_n: float, f_t: float) -> bool:
+            if opcode == OP_READ_GAUGES and len(data) == 0 and tgt.emulator.plant.f_normal > 0.1:
+                requests[0] += 1
+                if requests[0] % 4 == 0:
+                    return True  # the request is lost: no reply this cycle
+            return on_frame(opcode, data, f_n, f_t)
+
+        sensor.on_frame = dropping
+        meta = trial_metadata(
+            obj="sponge", trial=1, actions=["indentation"], seed=3, target=tgt.description, emulated=True,
+            pace="flat-out", cfg=cfg, config_path=None,
+        )  # fmt: skip
+        rec = Recorder(
+            path, columns=COLUMNS, metadata=meta, attachments=config_attachments(cfg, None, emulated=True),
+            blocking=True,
+        ).start()  # fmt: skip
+        with rec, tgt.robot() as robot:
+            robot.setup()
+            trial = Trial(robot, cfg, ["indentation"], pace="flat-out", on_cycle=rec.on_cycle)
+            rec.begin(robot, trial)
+            result = trial.run()
+            rec.detach()
+            rec.finish(result)
+    assert result.completed, result.reason
+    loaded = load(path)
+    stale = int((loaded["force_fresh"] == 0.0).sum())
+    assert stale > 100  # a quarter of the contact cycles
+    res = replay(loaded)
+    assert res.incomplete == ""
+    assert res.force_updates == len(loaded) - stale
+    assert res.max_abs_diff == {"f0": 0.0, "kappa": 0.0, "d": 0.0, "mu": 0.0}
