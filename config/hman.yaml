@@ -123,3 +123,9 @@ safety:
   workspace_normal_m: [-0.01, 0.12]
   workspace_tangential_m: [-0.15, 0.15]
   max_missed_cycles: 5
+  max_tangential_force_n: 30.0
+  max_frozen_samples: 20
+  max_overrun_cycles: 100
+  max_error_frames: 100
+  # quick_stop | hold (go on with the measured state, the estimate frozen) | warn
+  estimator_reaction: quick_stop

@@ -33,6 +33,7 @@ from .busload import BusBudget, check_budget
 from .canids import EMCY, HEARTBEAT, NETFT, SDO_RESPONSE, TPDO, Role, master_receive_table
 from .cia402 import Command as Cw
 from .cia402 import DriveState, decode_state
+from .codecs.can_error import classify
 from .codecs.netft import REPLY_LENGTH, Wrench, can_id
 from .codecs.pdo import PdoCodec
 from .codecs.scaling import increments_to_rad, permille_to_torque, torque_to_permille
@@ -115,6 +116,8 @@ class HMan:
         self.netft = NetFtClient(self.cfg.force_sensor)
         self.stats = BusStats()
         self.events: list[tuple[float, str, str]] = []  # (time, kind, text): faults, EMCY, lost nodes
+        self.emcy_log: list = []  # every decoded hman_driver.emcy.Emcy, in arrival order (the supervisor's)
+        self.can_errors: list[str] = []  # each error frame's class (codecs.can_error.classify)
         self._own_bus = bus is None
         self.bus = bus or open_bus(
             self.cfg.can, master_receive_ids(self.cfg), interface=interface, channel=channel
@@ -366,7 +369,10 @@ class HMan:
             self.frame_hook(msg.timestamp, msg.arbitration_id, bytes(msg.data), True)
         if msg.is_error_frame:
             stats.error_frames += 1
-            self.events.append((now, "error_frame", f"CAN error frame data={bytes(msg.data).hex()}"))
+            kind = classify(msg.arbitration_id, bytes(msg.data))
+            self.can_errors.append(kind)
+            what = f"CAN {kind}: error frame class 0x{msg.arbitration_id:03X} data={bytes(msg.data).hex()}"
+            self.events.append((now, "error_frame", what))
             return
         # Remote and 29-bit frames are never ours, whatever their id's low bits: socketcan's
         # kernel filters drop them (transport.exact_filters), other backends may not.
@@ -422,6 +428,7 @@ class HMan:
                 if e.malformed:
                     self._bad_length(cid, len(data), 8, role.what)
                     return
+                self.emcy_log.append(e)
                 self.events.append((now, "emcy", str(e)))
 
             return emcy
@@ -591,6 +598,18 @@ class HMan:
                         lambda d=d: self.send_controlword(d, int(Cw.DISABLE_VOLTAGE)),
                     )
                 )
+            # Then make sure by SDO: a drive that left NMT OPERATIONAL on its own, or no longer
+            # takes its RPDOs, heard neither the zero torque nor the quick stop above. SDO works in
+            # PRE-OPERATIONAL (CiA 301); quick_stop()/disable() read the state first and do
+            # nothing more where the PDOs worked. Not for a drive whose heartbeat is lost: each
+            # request would only wait out the SDO timeout.
+            alive = self._alive_drives()
+            if alive:
+                steps.append(("restart the notifier for SDO", self._start_notifier))
+            for d in alive:
+                drive = self.drives[d]
+                steps.append((f"quick stop node {self.node_ids[d]} (SDO check)", drive.quick_stop))
+                steps.append((f"disable voltage node {self.node_ids[d]} (SDO check)", drive.disable))
         elif self._maybe_enabled:
             # Set-up failed part-way through enabling (e.g. one drive faulted): the others may be
             # OPERATION ENABLED. The notifier still runs, so confirmed SDO writes work.
@@ -621,6 +640,20 @@ class HMan:
             self._master_hb = None
         if self._own_bus:
             self.bus.shutdown()
+
+    def _alive_drives(self) -> list[int]:
+        """Drive indices that answer (set up, heartbeat not lost), for the shutdown's SDO check."""
+        if not self.drives:
+            return []
+        # Nobody may have read the bus since the trial ended: take the heartbeats queued meanwhile
+        # first, or every drive would look lost after a slow wind-down.
+        for _ in range(10_000):  # bounded: a flooded bus must not hold the shutdown
+            msg = self.bus.recv(timeout=0)
+            if msg is None:
+                break
+            self._handle(msg, time.perf_counter())
+        lost = set(self.lost_drives())
+        return [d for d, n in enumerate(self.node_ids) if n not in lost]
 
     def __enter__(self) -> HMan:
         return self

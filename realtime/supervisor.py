@@ -1,68 +1,240 @@
 """Safety supervisor: checks every cycle's state and says when the trial must stop.
 
-A stop is never silent: the reason names what was exceeded or lost. The loop then zeroes the
-torque and disables the drives (:meth:`hman_driver.robot.HMan.shutdown`)."""
+A stop is never silent: :class:`SafetyStop` names the condition and says what was exceeded or
+lost. Each condition has a reaction (:data:`REACTIONS`, some configurable in ``safety``):
+
+* ``quick_stop`` — raise :class:`SafetyStop`; the loop zeroes the torque and the caller's
+  :meth:`hman_driver.robot.HMan.shutdown` sends CiA 402 quick stop, then disable voltage.
+* ``hold`` — (estimator only) keep going on the measured state, the estimate frozen.
+* ``warn`` — an event in the trial's record (once per condition, with the count at the end).
+
+Retracting as a reaction is not implemented: every stopping reaction is a quick stop.
+"""
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
 
 from hman_driver.cia402 import DriveState, decode_state
 from hman_driver.config.schema import SafetyConfig
 from hman_driver.heartbeat import NMT_OPERATIONAL, nmt_state_name
 from hman_driver.robot import RobotState
 
+QUICK_STOP, HOLD, WARN = "quick_stop", "hold", "warn"
+
+#: condition → (default reaction, what it watches): the one list the supervisor, the fault
+#: matrix and docs/architecture.md use
+CONDITIONS: dict[str, tuple[str, str]] = {
+    "heartbeat_lost": (QUICK_STOP, "a drive's heartbeat overdue (drives.heartbeat_timeout_s)"),
+    "nmt_state": (QUICK_STOP, "a drive's heartbeat reports a state other than OPERATIONAL"),
+    "reboot": (QUICK_STOP, "a drive sent a boot-up (it rebooted)"),
+    "missed_cycles": (QUICK_STOP, "cycles without drive TPDOs or a force sample"),
+    "statusword": (QUICK_STOP, "a drive left OPERATION ENABLED"),
+    "emcy": (QUICK_STOP, "an EMCY frame (error code, register, node)"),
+    "sensor_fault": (QUICK_STOP, "a critical force-sensor status bit or a saturated gauge"),
+    "sensor_frozen": (QUICK_STOP, "the force sensor repeats the very same sample"),
+    "force_normal": (QUICK_STOP, "f⊥ above safety.max_normal_force_n"),
+    "force_tangential": (QUICK_STOP, "|f∥| above safety.max_tangential_force_n"),
+    "workspace": (QUICK_STOP, "position outside safety.workspace_*"),
+    "speed": (QUICK_STOP, "velocity above safety.max_speed_m_per_s"),
+    "estimator": (QUICK_STOP, "the DEKF diverged (safety.estimator_reaction)"),
+    "overrun": (QUICK_STOP, "more consecutive late cycles than safety.max_overrun_cycles"),
+    "bad_frames": (WARN, "frames on our ids with a wrong length"),
+    "can_error": (QUICK_STOP, "CAN error frames beyond safety.max_error_frames, or error-passive"),
+    "bus_off": (QUICK_STOP, "the controller went bus-off or a send failed"),
+    "action": (QUICK_STOP, "an action could not go on (ActionError, e.g. no surface where it was)"),
+}
+REACTIONS = {k: v[0] for k, v in CONDITIONS.items()}
+
 
 class SafetyStop(RuntimeError):
-    """The supervisor stopped the trial; ``str()`` says why."""
+    """The supervisor stopped the trial; ``str()`` says why, ``condition`` names the check."""
+
+    def __init__(self, condition: str, message: str) -> None:
+        super().__init__(message)
+        self.condition = condition
 
 
 class Supervisor:
-    __slots__ = ("cfg", "missed", "node_ids")
+    """``check(st, lost)`` every cycle; ``robot`` (an :class:`~hman_driver.robot.HMan`) adds its
+    EMCYs, error frames and length errors; ``on_event(t, source, text)`` records warnings."""
 
-    def __init__(self, cfg: SafetyConfig, node_ids: list[int]) -> None:
+    def __init__(
+        self,
+        cfg: SafetyConfig,
+        node_ids: list[int],
+        robot: Any = None,
+        on_event: Callable[[float, str, str], None] | None = None,
+    ) -> None:
         self.cfg = cfg
         self.node_ids = node_ids
+        self.robot = robot
+        self.on_event = on_event
         self.missed = 0
+        self.frozen = 0
+        self.overruns = 0
+        self.error_frames = 0
+        self.warned: dict[str, int] = {}
+        self._last_wrench: object = None
+        self._emcy_seen = len(robot.emcy_log) if robot is not None else 0
+        self._err_seen = len(robot.can_errors) if robot is not None else 0
+        self._bad_seen = sum(robot.stats.bad_length.values()) if robot is not None else 0
+        self.reactions = dict(REACTIONS, estimator=cfg.estimator_reaction)
+
+    def stop(self, condition: str, message: str, t: float = 0.0) -> None:
+        """React to ``condition``: raise :class:`SafetyStop` or record a warning."""
+        if self.reactions[condition] == QUICK_STOP:
+            raise SafetyStop(condition, message)
+        n = self.warned.get(condition, 0)
+        self.warned[condition] = n + 1
+        if n == 0 and self.on_event is not None:
+            self.on_event(t, "supervisor", f"warning ({condition}): {message}")
 
     def check(self, st: RobotState, lost: list[int]) -> None:
         """Raise :class:`SafetyStop` if the state is unsafe."""
-        cfg = self.cfg
-        if lost:
-            raise SafetyStop(f"heartbeat lost from node(s) {', '.join(map(str, lost))}")
-        for n, nmt in zip(self.node_ids, st.nmt_state, strict=True):
-            if nmt is not None and nmt != NMT_OPERATIONAL:
-                raise SafetyStop(
-                    f"node {n} left NMT OPERATIONAL: its heartbeat reports {nmt_state_name(nmt)} (0x{nmt:02X})"
+        if self.robot is not None:
+            self._check_bus(st.t)
+        self._check_drives(st, lost)
+        self._check_sensor(st)
+        self._check_motion(st)
+
+    def _check_bus(self, t: float) -> None:
+        robot = self.robot
+        emcys, errors = robot.emcy_log, robot.can_errors
+        while self._emcy_seen < len(emcys):
+            e = emcys[self._emcy_seen]
+            self._emcy_seen += 1
+            if not e.is_reset:
+                self.stop("emcy", str(e), t)
+        while self._err_seen < len(errors):
+            kind = errors[self._err_seen]
+            self._err_seen += 1
+            self.error_frames += 1
+            if kind == "bus-off":
+                self.stop("bus_off", "CAN controller bus-off (error frame)", t)
+            elif kind == "error-passive":
+                self.stop("can_error", "CAN controller error-passive (error frame)", t)
+            elif self.error_frames > self.cfg.max_error_frames:
+                self.stop(
+                    "can_error",
+                    f"{self.error_frames} CAN error frames, above safety.max_error_frames = {self.cfg.max_error_frames}",
+                    t,
                 )
-        if st.sensor_fault:  # a critical status bit or a saturated gauge: the wrench is not valid
-            raise SafetyStop(f"force sensor fault: {st.sensor_fault}")
+        bad = sum(robot.stats.bad_length.values())
+        if bad > self._bad_seen:
+            self._bad_seen = bad
+            ids = ", ".join(f"0x{i:03X}" for i in sorted(robot.stats.bad_length))
+            self.stop("bad_frames", f"frames with a wrong length on CAN id(s) {ids}", t)
+
+    def _check_drives(self, st: RobotState, lost: list[int]) -> None:
+        if lost:
+            self.stop("heartbeat_lost", f"heartbeat lost from node(s) {', '.join(map(str, lost))}", st.t)
+        for n, nmt in zip(self.node_ids, st.nmt_state, strict=True):
+            if nmt == 0:
+                self.stop(
+                    "reboot", f"node {n} rebooted: boot-up message (NMT state 0x00) during the trial", st.t
+                )
+            elif nmt is not None and nmt != NMT_OPERATIONAL:
+                self.stop(
+                    "nmt_state",
+                    f"node {n} left NMT OPERATIONAL: its heartbeat reports {nmt_state_name(nmt)} (0x{nmt:02X})",
+                    st.t,
+                )
         if st.drives_fresh and st.force_fresh:
             self.missed = 0
         else:
             self.missed += 1
-            if self.missed > cfg.max_missed_cycles:
+            if self.missed > self.cfg.max_missed_cycles:
                 what = "drive TPDOs" if not st.drives_fresh else "force sensor data"
-                raise SafetyStop(f"{self.missed} consecutive cycles without {what}")
+                self.stop("missed_cycles", f"{self.missed} consecutive cycles without {what}", st.t)
         if st.drives_fresh:
             for n, sw in zip(self.node_ids, st.statusword, strict=True):
                 # statusword travels on change: 0 means "not heard yet", not a state
                 if sw and decode_state(sw) is not DriveState.OPERATION_ENABLED:
-                    raise SafetyStop(
-                        f"node {n} left OPERATION ENABLED: {decode_state(sw).value} (statusword 0x{sw:04X})"
+                    self.stop(
+                        "statusword",
+                        f"node {n} left OPERATION ENABLED: {decode_state(sw).value} (statusword 0x{sw:04X})",
+                        st.t,
                     )
+
+    def _check_sensor(self, st: RobotState) -> None:
+        if st.sensor_fault:  # a critical status bit or a saturated gauge: the wrench is not valid
+            self.stop("sensor_fault", f"force sensor fault: {st.sensor_fault}", st.t)
+        w = st.wrench
+        if w is None:
+            return
+        # Sensor noise makes two real samples differ in some gauge: the same one over and over
+        # is a board (or a bus) replaying a stale frame.
+        sample = (w.fx, w.fy, w.fz, w.tx, w.ty, w.tz, w.status)  # not w.sample: the host's counter
+        if sample == self._last_wrench:
+            self.frozen += 1
+            limit = self.cfg.max_frozen_samples
+            if limit and self.frozen >= limit:
+                self.stop(
+                    "sensor_frozen", f"the force sensor sent the same sample {self.frozen + 1} times", st.t
+                )
+        else:
+            self.frozen = 0
+        self._last_wrench = sample
+
+    def _check_motion(self, st: RobotState) -> None:
+        cfg = self.cfg
         if st.force_normal > cfg.max_normal_force_n:
-            raise SafetyStop(
-                f"normal force {st.force_normal:.1f} N above safety.max_normal_force_n = {cfg.max_normal_force_n} N"
+            self.stop(
+                "force_normal",
+                f"normal force {st.force_normal:.1f} N above safety.max_normal_force_n = {cfg.max_normal_force_n} N",
+                st.t,
+            )
+        if abs(st.force_tangential) > cfg.max_tangential_force_n:
+            self.stop(
+                "force_tangential",
+                f"tangential force {st.force_tangential:.1f} N beyond safety.max_tangential_force_n = "
+                f"{cfg.max_tangential_force_n} N",
+                st.t,
             )
         lo, hi = cfg.workspace_normal_m
         if not lo <= st.x_normal <= hi:
-            raise SafetyStop(f"x⊥ = {st.x_normal:.4f} m outside safety.workspace_normal_m [{lo}, {hi}]")
+            self.stop(
+                "workspace", f"x⊥ = {st.x_normal:.4f} m outside safety.workspace_normal_m [{lo}, {hi}]", st.t
+            )
         lo, hi = cfg.workspace_tangential_m
         if not lo <= st.x_tangential <= hi:
-            raise SafetyStop(
-                f"x∥ = {st.x_tangential:.4f} m outside safety.workspace_tangential_m [{lo}, {hi}]"
+            self.stop(
+                "workspace",
+                f"x∥ = {st.x_tangential:.4f} m outside safety.workspace_tangential_m [{lo}, {hi}]",
+                st.t,
             )
         vmax = cfg.max_speed_m_per_s
         if abs(st.v_normal) > vmax or abs(st.v_tangential) > vmax:
-            raise SafetyStop(
-                f"speed ({st.v_normal:.3f}, {st.v_tangential:.3f}) m/s above safety.max_speed_m_per_s = {vmax}"
+            self.stop(
+                "speed",
+                f"speed ({st.v_normal:.3f}, {st.v_tangential:.3f}) m/s above safety.max_speed_m_per_s = {vmax}",
+                st.t,
             )
+
+    def check_estimator(self, dekf: Any, t: float) -> None:
+        """The DEKF's own divergence test (:attr:`DualEKF.healthy`: NaN, covariance blow-up,
+        state or parameters beyond its ``DivergenceLimits``, lost positive definiteness)."""
+        if not dekf.healthy:
+            self.stop("estimator", f"estimator diverged: {dekf.fault_reason}", t)
+
+    def check_timing(self, lateness: float, period: float, t: float) -> None:
+        """A cycle that woke more than a period late is an overrun; a run of them (the loop
+        stalled, the commands stale) stops the trial. Single late cycles on a busy machine do not."""
+        if lateness <= period:
+            self.overruns = 0
+            return
+        self.overruns += 1
+        if self.overruns > self.cfg.max_overrun_cycles:
+            self.stop(
+                "overrun",
+                f"{self.overruns} consecutive cycles woke more than a period late, above "
+                f"safety.max_overrun_cycles = {self.cfg.max_overrun_cycles}",
+                t,
+            )
+
+
+def bus_failed(exc: Exception) -> SafetyStop:
+    """A send or receive that raised (bus-off, ENOBUFS): always a stop, never a traceback."""
+    return SafetyStop("bus_off", f"CAN bus failed: {type(exc).__name__}: {exc}")

@@ -15,6 +15,8 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
+import can
+
 from estimation import DekfParams, DualEKF, RestitutionEstimator, RestitutionResult
 from hman_driver.config.schema import HManConfig
 from hman_driver.robot import Command, HMan
@@ -25,7 +27,7 @@ from .clock import Pace, Pacer
 from .controller import InteractionController, saturate
 from .record import Series, make_row
 from .stats import CycleTimer, TimingSummary
-from .supervisor import SafetyStop, Supervisor
+from .supervisor import SafetyStop, Supervisor, bus_failed
 
 FLAT_OUT_TIMEOUT_S = 0.5  # lockstep: a cycle's frames always come, however slow the emulator
 
@@ -136,8 +138,9 @@ class Trial:
         self.params = dekf_params(cfg)
         self.dekf = DualEKF(self.params)
         self.controller = InteractionController(cfg.controller)
-        self.supervisor = Supervisor(cfg.safety, robot.node_ids)
         self.ctx = Context(contact_force_n=cfg.actions.surface_search.force_threshold_n)
+        self.supervisor = Supervisor(cfg.safety, robot.node_ids, robot, self.ctx.event)
+        self.fault = ""  # the supervisor condition that stopped the trial ("" if none did)
         self.restitution = RestitutionEstimator(
             cfg.plant.mass_normal_kg, cfg.period_s, cfg.actions.surface_search.force_threshold_n
         )
@@ -181,6 +184,7 @@ class Trial:
                 st = robot.read(t_wake + timeout)
                 t = st.t
                 self.supervisor.check(st, robot.lost_drives(t_wake))
+                self.supervisor.check_timing(lateness, period, t)
                 in_contact = st.force_normal > contact_n
                 u_act = u_acting[0]
                 if st.drives_fresh:
@@ -192,6 +196,7 @@ class Trial:
                         st.force_normal,
                         in_contact,
                     )
+                self.supervisor.check_estimator(dekf, t)
                 healthy = dekf.healthy
                 if healthy:
                     x = (dekf.x_normal + origin, dekf.x_tangential)
@@ -264,7 +269,10 @@ class Trial:
                 if max_cycles is not None and n >= max_cycles:
                     status, reason = "aborted", f"stopped after max_cycles = {max_cycles}"
                     break
-        except (SafetyStop, ActionError) as exc:
+        except (SafetyStop, ActionError, can.CanError) as exc:
+            if isinstance(exc, can.CanError):  # bus-off, ENOBUFS on send: a stop, never a traceback
+                exc = bus_failed(exc)
+            self.fault = getattr(exc, "condition", "action")
             status, reason = "aborted", f"{type(exc).__name__}: {exc}"
             ctx.event(rows[-1][0] if rows else 0.0, "supervisor", reason)
         except KeyboardInterrupt:

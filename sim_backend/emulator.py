@@ -90,6 +90,7 @@ class Emulator:
         # Everything the canopen LocalNodes answer (NMT, SDO requests); the rest is foreign.
         self._canopen_ids = {0x000} | {0x600 + n.node_id for n in cfg.drives.nodes}
         self._booted = False
+        self.faults = None  # a sim_backend.faults.FaultInjector installs itself here
         self._stop = threading.Event()
         self._started = threading.Event()
         self._thread: threading.Thread | None = None
@@ -127,6 +128,9 @@ class Emulator:
         if msg.is_extended_id:  # no emulated node uses 29-bit ids (0x080 extended is not SYNC)
             stats.unknown_id += 1
             return
+        faults = self.faults
+        if faults is not None and not faults.incoming(msg):
+            return  # fault injection: this frame never reaches the nodes
         cid = msg.arbitration_id
         data = bytes(msg.data)
         try:
@@ -159,6 +163,8 @@ class Emulator:
         As a real drive with a synchronous RPDO, the torque acting over the period that ends at this
         SYNC is the one applied at the previous SYNC; the RPDO received since then is applied by
         ``on_sync`` now and acts over the next period (one period of actuation delay)."""
+        if self.faults is not None:
+            self.faults.on_sync()
         t1 = self.drives[0].torque_command_nm
         t2 = self.drives[1].torque_command_nm
         u_n, u_t = self.kin.torques_to_forces(t1, t2)

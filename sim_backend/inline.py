@@ -78,8 +78,11 @@ class InlineBus(can.BusABC):
         super().shutdown()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self.emulator is not None:
-            self.emulator.handle(msg)
+        emulator = self.emulator
+        if emulator is not None:
+            if emulator.faults is not None:
+                emulator.faults.master_send()  # an injected bus-off raises here, as a socket would
+            emulator.handle(msg)
 
     def _apply_filters(self, filters: Any) -> None:
         """Filter on the way in (a frame the master would drop is never queued), as a kernel
@@ -97,6 +100,8 @@ class InlineBus(can.BusABC):
         self._rx = collections.deque(m for m in self._rx if self._accepts(m))
 
     def _accepts(self, msg: can.Message) -> bool:
+        if msg.is_error_frame:  # as python-can's socketcan, which subscribes to every error class
+            return True
         exact = self._exact
         if exact is not None:
             return not msg.is_extended_id and (msg.arbitration_id & exact[0]) in exact[1]

@@ -132,7 +132,7 @@ def test_heartbeat_is_checked_first() -> None:
     assert stop_reason(bad, lost=[1]).startswith("heartbeat lost")
 
 
-@pytest.mark.parametrize(("code", "name"), [(0x7F, "PRE-OPERATIONAL"), (0x04, "STOPPED"), (0x00, "INITIALISING")])
+@pytest.mark.parametrize(("code", "name"), [(0x7F, "PRE-OPERATIONAL"), (0x04, "STOPPED")])
 def test_a_drive_leaving_nmt_operational_stops(code: int, name: str) -> None:
     # heartbeat state bytes from CiA 301: 0x05 operational, 0x7F pre-operational, 0x04 stopped, 0x00 boot-up
     Supervisor(CFG, NODES).check(state(nmt_state=(0x05, 0x05)), [])
@@ -145,3 +145,144 @@ def test_a_drive_leaving_nmt_operational_stops(code: int, name: str) -> None:
 def test_sensor_fault_stops_naming_it() -> None:
     reason = stop_reason(state(sensor_fault="critical status eeprom_failure (status word 0x8080)"))
     assert reason == "force sensor fault: critical status eeprom_failure (status word 0x8080)"
+
+
+def stop_of(st: RobotState, sup: Supervisor) -> SafetyStop:
+    with pytest.raises(SafetyStop) as exc:
+        sup.check(st, [])
+    return exc.value
+
+
+def test_a_boot_up_during_the_trial_is_a_reboot() -> None:
+    # CiA 301: the boot-up message is the heartbeat id with the state byte 0x00
+    exc = stop_of(state(nmt_state=(0x05, 0x00)), Supervisor(CFG, NODES))
+    assert exc.condition == "reboot"
+    assert str(exc).startswith("node 2 rebooted")
+
+
+class FakeStats:
+    def __init__(self) -> None:
+        self.bad_length: dict[int, int] = {}
+
+
+class FakeRobot:
+    """What the supervisor reads from HMan: decoded EMCYs, error-frame classes, length errors."""
+
+    def __init__(self) -> None:
+        self.emcy_log: list = []
+        self.can_errors: list[str] = []
+        self.stats = FakeStats()
+
+
+def test_an_emcy_stops_naming_node_code_and_register() -> None:
+    from hman_driver.emcy import decode_emcy
+
+    robot = FakeRobot()
+    robot.emcy_log.append(decode_emcy(1, bytes.fromhex("1023 00 0000000000")))  # earlier, before the trial
+    sup = Supervisor(CFG, NODES, robot)
+    sup.check(state(), [])
+    # CiA 301 EMCY payload: error code 0x2310 little-endian, error register 0x03, 5 vendor bytes
+    robot.emcy_log.append(decode_emcy(2, bytes.fromhex("1023 03 0000000000")))
+    exc = stop_of(state(), sup)
+    assert exc.condition == "emcy"
+    assert "node 2" in str(exc) and "0x2310" in str(exc) and "0x03" in str(exc)
+
+
+def test_an_emcy_error_reset_does_not_stop() -> None:
+    from hman_driver.emcy import decode_emcy
+
+    robot = FakeRobot()
+    sup = Supervisor(CFG, NODES, robot)
+    robot.emcy_log.append(decode_emcy(1, bytes(8)))  # 0x0000: error reset / no error
+    sup.check(state(), [])
+
+
+@pytest.mark.parametrize(("kind", "condition"), [("bus-off", "bus_off"), ("error-passive", "can_error")])
+def test_bus_off_and_error_passive_stop_at_once(kind: str, condition: str) -> None:
+    robot = FakeRobot()
+    sup = Supervisor(CFG, NODES, robot)
+    robot.can_errors.append(kind)
+    assert stop_of(state(), sup).condition == condition
+
+
+def test_other_error_frames_stop_beyond_their_budget() -> None:
+    from dataclasses import replace
+
+    robot = FakeRobot()
+    sup = Supervisor(replace(CFG, max_error_frames=3), NODES, robot)
+    for _ in range(3):
+        robot.can_errors.append("error")
+        sup.check(state(), [])
+    robot.can_errors.append("error-warning")
+    exc = stop_of(state(), sup)
+    assert exc.condition == "can_error" and "4 CAN error frames" in str(exc)
+
+
+def test_frames_with_a_wrong_length_are_a_warning_once() -> None:
+    robot = FakeRobot()
+    events: list[tuple[float, str, str]] = []
+    sup = Supervisor(CFG, NODES, robot, lambda t, src, what: events.append((t, src, what)))
+    robot.stats.bad_length[0x181] = 1
+    sup.check(state(t=0.5), [])
+    robot.stats.bad_length[0x181] = 2
+    sup.check(state(t=0.6), [])
+    assert sup.warned == {"bad_frames": 2}
+    assert events == [
+        (0.5, "supervisor", "warning (bad_frames): frames with a wrong length on CAN id(s) 0x181")
+    ]
+
+
+@pytest.mark.parametrize("ft", [30.5, -30.5])
+def test_tangential_force_limit(ft: float) -> None:
+    exc = stop_of(state(force_tangential=ft), Supervisor(CFG, NODES))
+    assert exc.condition == "force_tangential" and "safety.max_tangential_force_n = 30.0" in str(exc)
+    Supervisor(CFG, NODES).check(state(force_tangential=-30.0), [])
+
+
+def test_a_frozen_sensor_stops_after_its_budget() -> None:
+    from hman_driver.codecs.netft import Wrench
+
+    sup = Supervisor(CFG, NODES)
+    # the host's sample counter differs every time; the values do not: a replayed frame
+    for i in range(CFG.max_frozen_samples):
+        sup.check(state(wrench=Wrench(0.1, 0.2, 1.0, 0.0, 0.0, 0.0, 0, i)), [])
+    exc = stop_of(state(wrench=Wrench(0.1, 0.2, 1.0, 0.0, 0.0, 0.0, 0, 99)), sup)
+    assert exc.condition == "sensor_frozen"
+    sup = Supervisor(CFG, NODES)
+    for i in range(3 * CFG.max_frozen_samples):  # noise: a new value every sample
+        sup.check(state(wrench=Wrench(0.1 + 1e-3 * (i % 2), 0.2, 1.0, 0.0, 0.0, 0.0, 0, i)), [])
+
+
+def test_consecutive_overruns_stop_single_ones_do_not() -> None:
+    from dataclasses import replace
+
+    sup = Supervisor(replace(CFG, max_overrun_cycles=3), NODES)
+    for _ in range(10):  # late now and then, on time between
+        sup.check_timing(0.0015, 0.001, 0.0)
+        sup.check_timing(0.0002, 0.001, 0.0)
+    for _ in range(3):
+        sup.check_timing(0.002, 0.001, 0.0)
+    with pytest.raises(SafetyStop) as exc:
+        sup.check_timing(0.002, 0.001, 0.0)
+    assert exc.value.condition == "overrun"
+
+
+class FakeDekf:
+    healthy = False
+    fault_reason = "covariance blow-up at step 12"
+
+
+@pytest.mark.parametrize("reaction", ["quick_stop", "hold", "warn"])
+def test_estimator_divergence_takes_its_configured_reaction(reaction: str) -> None:
+    from dataclasses import replace
+
+    events: list = []
+    sup = Supervisor(replace(CFG, estimator_reaction=reaction), NODES, None, lambda *e: events.append(e))
+    if reaction == "quick_stop":
+        with pytest.raises(SafetyStop) as exc:
+            sup.check_estimator(FakeDekf(), 1.0)
+        assert exc.value.condition == "estimator" and "covariance blow-up at step 12" in str(exc.value)
+    else:
+        sup.check_estimator(FakeDekf(), 1.0)
+        sup.check_estimator(FakeDekf(), 1.001)
+        assert len(events) == 1 and "estimator diverged" in events[0][2]

@@ -138,6 +138,10 @@ BOUNDS: dict[str, Bound] = {
     "safety.max_normal_force_n": positive("N"),
     "safety.max_speed_m_per_s": positive("m/s"),
     "safety.max_missed_cycles": within(1, 1_000_000, "cycles"),
+    "safety.max_tangential_force_n": positive("N"),
+    "safety.max_frozen_samples": within(0, 1_000_000, "samples (0: off)"),
+    "safety.max_overrun_cycles": within(1, 1_000_000, "cycles"),
+    "safety.max_error_frames": within(0, 1_000_000, "frames"),
 }
 
 _INDEX = re.compile(r"\[\d+\]")

@@ -390,6 +390,11 @@ class SafetyConfig:
     workspace_normal_m: tuple[float, float] = (-0.01, 0.12)  # allowed x⊥ relative to home
     workspace_tangential_m: tuple[float, float] = (-0.15, 0.15)
     max_missed_cycles: int = 5  # consecutive cycles without drive data → stop
+    max_tangential_force_n: float = 30.0  # quick stop when |f∥| exceeds this
+    max_frozen_samples: int = 20  # the very same force sample this many times in a row → stop (0: off)
+    max_overrun_cycles: int = 100  # consecutive cycles woken more than a period late → stop
+    max_error_frames: int = 100  # CAN error frames in a trial before a stop (error-passive, bus-off: at once)
+    estimator_reaction: Literal["quick_stop", "hold", "warn"] = "quick_stop"  # when the DEKF diverges
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cp.add_argument("--seed", type=int, default=0, help="emulator seed (default: %(default)s)")
     cp.add_argument("--json", action="store_true")
     cp.set_defaults(func=bench_campaign)
+    fm = bsub.add_parser(
+        "faults",
+        help="the fault matrix: every fault kind injected into a trial on the emulator, and what came of it",
+    )
+    add_config_args(fm)
+    fm.add_argument("--json", action="store_true")
+    fm.set_defaults(func=bench_faults)
 
 
 def bench_bus(args: argparse.Namespace) -> int:
@@ -127,6 +134,16 @@ def bench_loop(args: argparse.Namespace) -> int:
     print(json.dumps(r) if args.json else loop.table(r))
     rec = r.get("recorder") or {}
     return 0 if r["status"] == "completed" and not rec.get("dropped") and not rec.get("error") else 1
+
+
+def bench_faults(args: argparse.Namespace) -> int:
+    """Exit 0 when every row was detected, reached the safe state within 3 cycles (stopping rows)
+    and lost no recorded sample; 1 otherwise (the table says which)."""
+    from .. import fault_matrix
+
+    rows = fault_matrix.run_matrix(config=args.config)
+    print(json.dumps(fault_matrix.as_json(rows)) if args.json else fault_matrix.table(rows))
+    return 0 if all(fault_matrix.meets_goal(r) for r in rows) else 1
 
 
 def bench_campaign(args: argparse.Namespace) -> int:

@@ -9,6 +9,7 @@ from hman_driver.codecs.netft import status_conditions
 from hman_driver.robot import Command, HMan
 
 from .common import add_bus_args, load, positive_int, target
+from .run_cmd import add_fault_args, check_faults
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,10 +22,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_bus_args(p)
     p.add_argument("--cycles", type=positive_int, default=200, help="zero-torque cycles to run (default 200)")
+    add_fault_args(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    check_faults(args)
     cfg = load(args)
     with target(args, cfg) as tgt:
         print(f"hman check: {tgt.description}")
@@ -32,6 +35,12 @@ def run(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             robot.setup()
             t_setup = time.perf_counter() - t0
+            injector = None
+            if args.fault and tgt.emulator is not None:
+                from sim_backend.faults import install
+
+                injector = install(tgt.emulator, args.fault, seed=args.seed or 0)
+                injector.arm()  # @T counts from the first of the zero-torque cycles
             last = None
             fresh = 0
             t1 = time.perf_counter()
@@ -44,6 +53,12 @@ def run(args: argparse.Namespace) -> int:
             lost = robot.lost_drives()
             states = robot.drive_states()
             print(report(robot, last, states, fresh, args.cycles, t_setup, t_cycles, lost))
+            if injector is not None:
+                done = (
+                    ", ".join(f"{what} at cycle {c}" for c, what in injector.log)
+                    or "none (after the last cycle)"
+                )
+                print(f"faults injected: {done}")
             ok = all(s.name == "OPERATION_ENABLED" for s in states) and fresh == args.cycles and not lost
     print("hman check: OK" if ok else "hman check: FAILED")
     return 0 if ok else 1

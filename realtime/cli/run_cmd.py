@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from hman_driver.config import HManConfig
 
@@ -82,6 +82,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--live-host", default="127.0.0.1", help="live view address (default: %(default)s; no authentication)"
     )
+    add_fault_args(p)
     p.add_argument(
         "--progress",
         type=positive_seconds,
@@ -89,6 +90,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="print 'progress t=<robot s> wall=<epoch s>' every S s of wall time (for scripts; I/O on the loop)",
     )
     p.set_defaults(func=run)
+
+
+def add_fault_args(p: argparse.ArgumentParser) -> None:
+    """``--fault KIND[:ARGS][@T]`` (repeatable; ``hman run``, ``sim``, ``check``): emulator only."""
+    from sim_backend.faults import fault_arg, fault_help
+
+    p.add_argument(
+        "--fault",
+        action="append",
+        type=fault_arg,
+        default=[],
+        metavar="KIND[:ARGS][@T]",
+        help="inject a fault into the emulator, T s after the trial starts (repeatable); ARGS key=value,...; "
+        "kinds: " + fault_help().replace("%", "%%"),
+    )
+
+
+def check_faults(args: argparse.Namespace) -> None:
+    """``--fault`` acts on the emulator: refuse it on a real bus, before anything runs."""
+    if getattr(args, "fault", None) and is_real_bus(args):
+        raise UsageError(
+            f"--fault is injected by the emulator; on {args.interface} {args.channel} there is none "
+            "(run without --interface, or inject in `hman sim`)"
+        )
 
 
 def add_duration_args(p: argparse.ArgumentParser) -> None:
@@ -242,6 +267,15 @@ class TrialRun:
     path: Path | None
     truth: dict[str, float] | None = None  # the emulated object's drawn properties (emulator only)
     prediction: str = ""  # with a model: the predicted object, posterior and runner-up (one line)
+    fault: str = ""  # the supervisor condition that stopped the trial ("" if none did)
+    injector: Any = None  # sim_backend.faults.FaultInjector with --fault (the emulator is its .emulator)
+
+    @property
+    def exit_code(self) -> int:
+        """``hman run``'s exit status: 0 done, 1 stopped (the report names the fault), 3 recording incomplete."""
+        if not self.result.completed:
+            return 1
+        return 0 if self.recording is None or self.recording.complete else 3
 
 
 #: estimate name → SurfaceParams field of the emulated object (rest_force depends on the pose)
@@ -308,6 +342,12 @@ def run_trial(
                         recorder.begin(robot, trial)
                     except RecorderError as exc:
                         raise RunError(f"recorder: {exc}") from None
+                injector = None
+                if tgt.emulator is not None and getattr(args, "fault", None):
+                    from sim_backend.faults import install
+
+                    injector = install(tgt.emulator, args.fault, seed=getattr(args, "seed", None) or 0)
+                    injector.arm()  # @T counts from the trial's first SYNC
                 result = trial.run()
                 wall = time.perf_counter() - t0
                 prediction = predict_event(model, result, trial.ctx.events) if model is not None else ""
@@ -318,7 +358,7 @@ def run_trial(
             # the robot is shut down first; then the recording is closed
             if recorder is not None:
                 rec_report = recorder.finish(result)
-    return TrialRun(result, wall, rec_report, path, emulated_truth(tgt), prediction)
+    return TrialRun(result, wall, rec_report, path, emulated_truth(tgt), prediction, trial.fault, injector)
 
 
 @contextlib.contextmanager
@@ -384,6 +424,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.record:
         check_output_file(args.record, "--record")
+    check_faults(args)
     cfg = load(args, overrides_from(args))
     try:
         # The live status line (rewritten in place with \r) is for a terminal; piped into a
@@ -411,9 +452,7 @@ def run(args: argparse.Namespace) -> int:
         print(rec_report.line())
         for w in rec_report.warnings():
             print(f"hman run: {w}", file=sys.stderr)
-    if not result.completed:
-        return 1
-    return 0 if rec_report is None or rec_report.complete else 3
+    return done.exit_code
 
 
 def report(result: TrialResult, wall: float, truth: dict[str, float] | None = None) -> None:

@@ -30,6 +30,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=non_negative_int)
     p.add_argument("--trial", type=non_negative_int, default=0)
     p.add_argument("--bilateral", action="store_true", help="force law also pulls (the paper's simulation)")
+    from .run_cmd import add_fault_args
+
+    add_fault_args(p)  # here @T counts from the first SYNC with both drives OPERATION ENABLED
     p.set_defaults(func=run)
 
 
@@ -92,6 +95,10 @@ def run(args: argparse.Namespace) -> int:
         config_path=args.config,
         bilateral=args.bilateral,
     )
+    if args.fault:
+        from sim_backend.faults import install
+
+        install(emu, args.fault, seed=args.seed or 0, auto_arm=True)
     try:
         emu.start()
         print(

@@ -1,0 +1,166 @@
+"""The fault matrix (``hman bench faults``): every fault kind of :mod:`sim_backend.faults` injected
+into a real trial (``hman run``'s own path: built-in emulator, recorder, supervisor, shutdown),
+flat out, and what came of it.
+
+Per row: detected (the supervisor named a condition), cycles from injection to detection, cycles
+from detection to the safe state (every emulated drive out of OPERATION ENABLED, so no torque),
+the reaction, the drives' final state, the recorded cycles missing from the MCAP file (the trial's
+rows up to the stop must all be there) and ``hman run``'s exit code.
+
+The emulated surface is 8 mm from home (not 30 mm) so the surface search takes ~0.8 s of robot
+time; every fault is injected 1.0 s into the trial, in the indentation.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+#: one spec per kind (sim_backend.faults.KINDS), each made to act at once where it has a rate
+MATRIX_FAULTS: tuple[str, ...] = (
+    "drop-tpdo:p=1,burst=1000",
+    "drop-force:p=1,burst=1000",
+    "delay-tpdo:cycles=20",
+    "freeze-sensor",
+    "saturate-sensor",
+    "sensor-status:bit=1",
+    "drive-heartbeat",
+    "leave-operational",
+    "drive-fault:code=0x2310",
+    "drive-reboot",
+    "garbage:p=1",
+    "error-frame:p=1",
+    "bus-off",
+    "ignore-torque",
+    "surface-gives-way:factor=0.01",
+    "master-hang",
+)
+INJECT_AT_S = 1.0
+NEAR = {"plant": {"surface_distance_m": 0.008}}
+
+
+@dataclass
+class Row:
+    fault: str
+    detected: bool
+    detect_cycles: int | None
+    safe_cycles: int | None
+    reaction: str
+    condition: str
+    final_state: str
+    samples_lost: int
+    exit_code: int
+
+
+def run_row(spec: str, *, config: str | None = None, workdir: Path, seed: int = 0) -> Row:
+    """One fault through ``hman run``'s trial path; the recording goes to ``workdir``."""
+    return run_fault(spec, config=config, workdir=workdir, seed=seed)[0]
+
+
+def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int = 0) -> tuple[Row, Any, Any]:
+    """:func:`run_row` and what it looked at: the emulator (its drives after the shutdown) and the
+    recording read back (None if it could not be read)."""
+    from recognition.recording import load as load_recording
+
+    from .cli import build_parser
+    from .cli.common import load
+    from .cli.run_cmd import overrides_from, run_trial
+    from .supervisor import REACTIONS
+
+    name = spec.partition(":")[0].partition("@")[0]
+    path = workdir / f"{name}.mcap"
+    argv = [
+        "run",
+        "--object",
+        "sponge",
+        "--actions",
+        "indentation",
+        "--indentation-s",
+        "2",
+        "--pace",
+        "flat-out",
+    ]
+    argv += ["--record", str(path), "--force", "--seed", str(seed), "--fault", f"{spec}@{INJECT_AT_S}"]
+    if config:
+        argv += ["--config", config]
+    args = build_parser("run").parse_args(argv)
+    ov = overrides_from(args)
+    ov.update(NEAR)
+    cfg = load(args, ov)
+    done = run_trial(args, cfg, ["indentation"], say=None)
+    result, inj = done.result, done.injector
+    fault = inj.faults[0]
+    inject = fault.cycle
+    period = cfg.period_s
+    series_t = result.series["t"]
+    t0 = float(series_t[0]) if len(series_t) else 0.0
+    condition, detect = done.fault, None
+    if condition:  # a stop: the cycle it happened in recorded no row
+        detect = len(result.series) + 1
+    else:  # a warning: the supervisor's event
+        warn = [t for t, src, what in result.events if src == "supervisor" and what.startswith("warning")]
+        if warn:
+            condition = (
+                next(w for _, s, w in result.events if s == "supervisor").split("(", 1)[1].split(")")[0]
+            )
+            detect = round((warn[0] - t0) / period) + 1
+    detected = detect is not None and inject is not None and detect >= inject
+    inj.note_safe()  # the shutdown's last frames
+    inj.emulator.poll()  # time passes after the shutdown: the drives finish their quick stop
+    safe = None
+    stopping = REACTIONS.get(condition) == "quick_stop"
+    if stopping and inj.safe_cycle is not None and detect is not None:
+        safe = max(0, inj.safe_cycle - detect)
+    try:
+        rec = load_recording(path)
+    except Exception:  # a file that cannot be read lost everything
+        rec = None
+    recorded = 0 if rec is None else len(rec)
+    drives = inj.emulator.drives
+    final = ", ".join(f"{d.node_id}:{d.state.name}/{d.nmt_state}" for d in drives)
+    row = Row(
+        fault=spec,
+        detected=detected,
+        detect_cycles=None if not detected else detect - inject,
+        safe_cycles=safe,
+        reaction=REACTIONS.get(condition, "") if detected else "",
+        condition=condition,
+        final_state=final,
+        samples_lost=max(0, len(result.series) - recorded),
+        exit_code=done.exit_code,
+    )
+    return row, inj.emulator, rec
+
+
+def run_matrix(specs: tuple[str, ...] = MATRIX_FAULTS, *, config: str | None = None) -> list[Row]:
+    with tempfile.TemporaryDirectory(prefix="hman-faults-") as tmp:
+        return [run_row(s, config=config, workdir=Path(tmp)) for s in specs]
+
+
+SAFE_WITHIN_CYCLES = 3  # the goal: a stopping reaction reaches the safe state this soon after detection
+
+
+def meets_goal(r: Row) -> bool:
+    """Detected, nothing lost, and (a stopping reaction) safe within :data:`SAFE_WITHIN_CYCLES`."""
+    if not r.detected or r.samples_lost:
+        return False
+    return r.reaction != "quick_stop" or (r.safe_cycles is not None and r.safe_cycles <= SAFE_WITHIN_CYCLES)
+
+
+def table(rows: list[Row]) -> str:
+    head = f"{'fault':32s} {'detected':8s} {'detect':>6s} {'safe':>4s} {'reaction':10s} {'condition':16s} {'lost':>4s} {'exit':>4s}  final state"
+    lines = [head]
+    for r in rows:
+        d = "-" if r.detect_cycles is None else str(r.detect_cycles)
+        s = "-" if r.safe_cycles is None else str(r.safe_cycles)
+        lines.append(
+            f"{r.fault:32s} {r.detected!s:8s} {d:>6s} {s:>4s} {r.reaction:10s} {r.condition:16s} "
+            f"{r.samples_lost:4d} {r.exit_code:4d}  {r.final_state}"
+        )
+    return "\n".join(lines)
+
+
+def as_json(rows: list[Row]) -> dict:
+    return {"faults": [asdict(r) for r in rows]}

@@ -1,0 +1,377 @@
+"""Fault injection into the emulated HMan: a declarative registry of fault kinds, parsed from
+``--fault KIND[:ARGS][@T]`` (``ARGS`` = ``key=value,...``; ``@T`` = seconds after the trial starts).
+
+The emulator runs in lockstep with the master's SYNC, so faults are timed in sim time: the
+injector counts SYNCs from :meth:`FaultInjector.arm` (the CLI arms it just before ``Trial.run``;
+``hman sim``, which cannot see the trial, arms itself at the first SYNC with both drives
+OPERATION ENABLED). A fault acts from its SYNC on, until the end of the run or its ``cycles``.
+
+It sits on the emulator's side of the bus: frames the emulator sends pass :meth:`outgoing`
+(drop, delay, freeze), frames it receives pass :meth:`incoming` (ignored torque, the master's
+heartbeat stopping); the rest call the emulated nodes' own fault hooks
+(:meth:`EmulatedDrive.inject_fault`, ``leave_operational``, ``reset``, :meth:`EmulatedNetFt.raise_status`).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import errno
+import random
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from hman_driver.cia402 import DriveState
+from hman_driver.codecs.can_error import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_RX_PASSIVE, error_frame
+from hman_driver.codecs.netft import GAUGE_LIMIT, OP_GAUGES_B, OP_READ_GAUGES, can_id
+
+
+class FaultSpecError(ValueError):
+    """A ``--fault`` that cannot be parsed; ``str()`` is one line naming the kind or argument."""
+
+
+@dataclass(frozen=True)
+class Arg:
+    name: str
+    kind: Callable[[str], Any]
+    default: Any
+    help: str
+
+
+@dataclass(frozen=True)
+class FaultKind:
+    name: str
+    help: str
+    args: tuple[Arg, ...] = ()
+    #: what the supervisor is expected to say (the condition name), for the fault matrix
+    condition: str = ""
+
+
+def _prob(text: str) -> float:
+    p = float(text)
+    if not 0.0 <= p <= 1.0:
+        raise ValueError("a probability in [0, 1]")
+    return p
+
+
+def _count(text: str) -> int:
+    n = int(text, 0)
+    if n < 1:
+        raise ValueError("a whole number >= 1")
+    return n
+
+
+def _factor(text: str) -> float:
+    f = float(text)
+    if not 0.0 <= f < 1.0:
+        raise ValueError("a factor in [0, 1)")
+    return f
+
+
+def _code(text: str) -> int:
+    c = int(text, 0)
+    if not 0x1000 <= c <= 0xFFFF:
+        raise ValueError("an EMCY error code 0x1000..0xFFFF")
+    return c
+
+
+def _bit(text: str) -> int:
+    b = int(text, 0)
+    if not 0 <= b <= 15:
+        raise ValueError("a status bit 0..15")
+    return b
+
+
+NODE = Arg("node", _count, None, "drive node id (default: the first drive)")
+P = Arg("p", _prob, 1.0, "probability per frame")
+BURST = Arg("burst", _count, 10, "frames per burst once one is dropped")
+
+#: every fault kind, by name: the one declaration the parser, the help text and the matrix use
+KINDS: dict[str, FaultKind] = {
+    k.name: k
+    for k in (
+        FaultKind("drop-tpdo", "drop the drives' TPDOs", (P, BURST), "missed_cycles"),
+        FaultKind("drop-force", "drop the force sensor's replies", (P, BURST), "missed_cycles"),
+        FaultKind(
+            "delay-tpdo",
+            "hold the drives' TPDOs back by CYCLES SYNCs",
+            (Arg("cycles", _count, 10, "SYNCs of delay"),),
+            "missed_cycles",
+        ),
+        FaultKind("freeze-sensor", "the sensor repeats its last sample", (), "sensor_frozen"),
+        FaultKind("saturate-sensor", "every gauge at its limit", (), "sensor_fault"),
+        FaultKind(
+            "sensor-status",
+            "raise a sensor status bit",
+            (Arg("bit", _bit, 1, "status bit (1: DAC/ADC check too high, critical)"),),
+            "sensor_fault",
+        ),
+        FaultKind("drive-heartbeat", "a drive stops its heartbeat", (NODE,), "heartbeat_lost"),
+        FaultKind("leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "nmt_state"),
+        FaultKind(
+            "drive-fault",
+            "a drive faults with an EMCY",
+            (NODE, Arg("code", _code, 0x2310, "error code")),
+            "emcy",
+        ),
+        FaultKind("drive-reboot", "a drive reboots (boot-up, PRE-OPERATIONAL)", (NODE,), "reboot"),
+        FaultKind(
+            "garbage",
+            "frames on the drives' TPDO ids with wrong lengths",
+            (Arg("p", _prob, 1.0, "probability per SYNC"),),
+            "bad_frames",
+        ),
+        FaultKind("error-frame", "CAN error frames (controller error-passive)", (P,), "can_error"),
+        FaultKind("bus-off", "bus-off: an error frame and a send that fails with ENOBUFS", (), "bus_off"),
+        FaultKind("ignore-torque", "a drive ignores its torque commands (RPDOs)", (NODE,), "torque_ignored"),
+        FaultKind(
+            "surface-gives-way",
+            "the object's stiffness collapses",
+            (Arg("factor", _factor, 0.01, "stiffness kept"),),
+            "action",  # the surface search's probe-depth limit (it was probing when it gave way)
+        ),
+        # the drives' heartbeat consumer quick-stops them; their EMCY 0x8130 is what the master hears first
+        FaultKind("master-hang", "the master's own heartbeat stops (process hang)", (), "emcy"),
+    )
+}
+
+
+@dataclass
+class Fault:
+    kind: FaultKind
+    args: dict[str, Any]
+    at_s: float = 0.0
+    spec: str = ""
+    active: bool = False
+    cycle: int | None = None  # the SYNC (counted from arm) it became active at
+
+    @property
+    def name(self) -> str:
+        return self.kind.name
+
+
+def parse_fault(spec: str) -> Fault:
+    """``KIND[:key=value,...][@T]`` → :class:`Fault` (:class:`FaultSpecError` naming what is wrong)."""
+    text, at = spec, 0.0
+    if "@" in text:
+        text, _, t = text.rpartition("@")
+        try:
+            at = float(t)
+        except ValueError:
+            raise FaultSpecError(f"--fault {spec!r}: @{t}: expected seconds after the trial starts") from None
+        if not (at >= 0.0 and at < float("inf")):
+            raise FaultSpecError(f"--fault {spec!r}: @{t}: expected finite seconds >= 0")
+    name, _, rest = text.partition(":")
+    kind = KINDS.get(name)
+    if kind is None:
+        raise FaultSpecError(f"--fault {spec!r}: unknown kind {name!r}; known: {', '.join(KINDS)}")
+    byname = {a.name: a for a in kind.args}
+    args = {a.name: a.default for a in kind.args}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq and len(kind.args) == 1:  # one argument: its name may be left out
+            key, value = kind.args[0].name, item
+        arg = byname.get(key)
+        if arg is None:
+            known = ", ".join(byname) or "none"
+            raise FaultSpecError(f"--fault {spec!r}: {name} has no argument {key!r} (arguments: {known})")
+        try:
+            args[key] = arg.kind(value)
+        except ValueError as exc:
+            detail = str(exc) if str(exc).startswith(("a ", "an ")) else "a number"
+            raise FaultSpecError(f"--fault {spec!r}: {name} {key}={value!r}: expected {detail}") from None
+    return Fault(kind, args, at, spec)
+
+
+def fault_arg(spec: str) -> Fault:
+    """argparse ``type`` of ``--fault``."""
+    import argparse
+
+    try:
+        return parse_fault(spec)
+    except FaultSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--fault {spec!r}: ")) from None
+
+
+def fault_help() -> str:
+    """One line per kind, for ``--help``."""
+    lines = []
+    for k in KINDS.values():
+        args = ",".join(f"{a.name}=" for a in k.args)
+        lines.append(f"{k.name}{':' + args if args else ''} ({k.help})")
+    return "; ".join(lines)
+
+
+@dataclass
+class _Drop:
+    ids: frozenset[int]
+    p: float
+    burst: int
+    left: int = 0
+
+
+@dataclass
+class FaultInjector:
+    """Applies ``faults`` to ``emulator`` (installs itself as ``emulator.faults`` and on its bus)."""
+
+    emulator: Any
+    faults: Sequence[Fault]
+    seed: int = 0
+    armed_auto: bool = False  # arm at the first SYNC with both drives enabled (``hman sim``)
+    cycles: int = -1  # SYNCs since armed (-1: not armed)
+    log: list[tuple[int, str]] = field(default_factory=list)  # (cycle, what was injected)
+    _drops: list[_Drop] = field(default_factory=list)
+    _delayed: collections.deque = field(default_factory=collections.deque)  # (release cycle, msg)
+    _delay: tuple[frozenset[int], int] | None = None
+    _frozen: dict[int, bytes] | None = None
+    _freeze_ids: frozenset[int] = frozenset()
+    _ignore_rx: set[int] = field(default_factory=set)
+    _garbage: list[tuple[float, list[int]]] = field(default_factory=list)
+    _error_p: float = 0.0
+    _send_fail: int = 0  # the master's next sends that fail (bus-off)
+    safe_cycle: int | None = None  # the SYNC by which, after a fault, no drive was OPERATION ENABLED
+
+    def __post_init__(self) -> None:
+        emu = self.emulator
+        self.rng = random.Random(self.seed)
+        emu.faults = self
+        bus = emu.bus
+        self._send = bus.send  # the end's own send (bound method)
+        bus.send = self._send_out  # the drives' canopen network and the sensor both send here
+        self._sensor_ids = frozenset(can_id(emu.netft.base, op) for op in (OP_READ_GAUGES, OP_GAUGES_B))
+        self._tpdo_ids = frozenset(i for d in emu.drives for i in d.tx_cob_ids)
+
+    # ------------------------------------------------------------------ timing
+    def arm(self) -> None:
+        """The trial starts now: ``@T`` counts from the next SYNC."""
+        self.cycles = 0
+
+    def on_sync(self) -> None:
+        """Called by the emulator at each SYNC, before the plant steps and the nodes publish."""
+        if self.cycles < 0:
+            drives = self.emulator.drives
+            if not (self.armed_auto and all(d.state is DriveState.OPERATION_ENABLED for d in drives)):
+                return
+            self.cycles = 0
+        self.cycles += 1
+        t = (self.cycles - 1) * self.emulator.period
+        for f in self.faults:
+            if not f.active and t >= f.at_s - 1e-12:
+                f.active, f.cycle = True, self.cycles
+                self._activate(f)
+                self.log.append((self.cycles, f.spec or f.name))
+        self._per_sync()
+
+    def _per_sync(self) -> None:
+        while self._delayed and self._delayed[0][0] <= self.cycles:
+            self._send(self._delayed.popleft()[1])
+        for p, ids in self._garbage:
+            if self.rng.random() < p:
+                cid = self.rng.choice(ids)
+                self._send(can.Message(arbitration_id=cid, data=b"\xff\xff\xff", is_extended_id=False))
+        if self._error_p and self.rng.random() < self._error_p:
+            self._deliver_error(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_PASSIVE)
+
+    # ------------------------------------------------------------------ the kinds
+    def _node(self, f: Fault) -> Any:
+        n = f.args.get("node")
+        return self.emulator.drives[0] if n is None else self.emulator._drive(n)
+
+    def _activate(self, f: Fault) -> None:
+        emu, a, name = self.emulator, f.args, f.name
+        if name in ("drop-tpdo", "drop-force"):
+            ids = self._tpdo_ids if name == "drop-tpdo" else self._sensor_ids
+            self._drops.append(_Drop(ids, a["p"], a["burst"]))
+        elif name == "delay-tpdo":
+            self._delay = (self._tpdo_ids, a["cycles"])
+        elif name == "freeze-sensor":
+            self._frozen, self._freeze_ids = {}, self._sensor_ids
+        elif name == "saturate-sensor":
+            emu.netft.gauges = lambda fn, ft: [GAUGE_LIMIT] * 6
+        elif name == "sensor-status":
+            emu.netft.raise_status(a["bit"])
+        elif name == "drive-heartbeat":
+            self._node(f)._set_heartbeat_ms(0)
+        elif name == "leave-operational":
+            self._node(f).leave_operational()
+        elif name == "drive-fault":
+            self._node(f).inject_fault(a["code"])
+        elif name == "drive-reboot":
+            self._node(f).reset(application=True)
+        elif name == "garbage":
+            self._garbage.append((a["p"], sorted(self._tpdo_ids)))
+        elif name == "error-frame":
+            self._error_p = a["p"]
+        elif name == "bus-off":
+            self._deliver_error(CAN_ERR_BUSOFF, 0)
+            self._send_fail = 1  # the master's next send fails; then the controller is back
+        elif name == "ignore-torque":
+            self._ignore_rx |= set(self._node(f).rx_cob_ids)
+        elif name == "surface-gives-way":
+            s = emu.plant.surface
+            if s is not None:
+                emu.plant.set_surface(
+                    dataclasses.replace(s, stiffness_n_per_m=s.stiffness_n_per_m * a["factor"])
+                )
+        elif name == "master-hang":
+            master = 0x700 + emu.cfg.drives.master_node_id
+            self._ignore_rx.add(master)
+            self.emulator.master_heartbeat_stopped = True
+
+    def _deliver_error(self, cls: int, ctrl: int) -> None:
+        self._send(error_frame(cls, ctrl))
+
+    # ------------------------------------------------------------------ the frames
+    def _send_out(self, msg: can.Message, timeout: float | None = None) -> None:
+        cid = msg.arbitration_id
+        for d in self._drops:
+            if cid in d.ids:
+                if d.left > 0:
+                    d.left -= 1
+                    return
+                if self.rng.random() < d.p:
+                    d.left = d.burst - 1
+                    return
+        if self._delay is not None and cid in self._delay[0]:
+            self._delayed.append((self.cycles + self._delay[1], msg))
+            return
+        if self._frozen is not None and cid in self._freeze_ids:
+            data = self._frozen.setdefault(cid, bytes(msg.data))
+            msg = can.Message(arbitration_id=cid, data=data, is_extended_id=False)
+        self._send(msg)
+
+    def incoming(self, msg: can.Message) -> bool:
+        """False: the emulator does not hear this frame (a drive ignoring its RPDOs, a master heartbeat
+        that no longer comes)."""
+        self.note_safe()
+        return msg.arbitration_id not in self._ignore_rx
+
+    def note_safe(self) -> None:
+        """Once a fault acted: remember the SYNC by which no drive applies torque any more."""
+        if self.safe_cycle is None and self.log and safe_now(self.emulator.drives):
+            self.safe_cycle = self.cycles
+
+    def master_send(self) -> None:
+        """Called for each frame the master sends on the inline bus: a bus-off fails it."""
+        if self._send_fail > 0:
+            self._send_fail -= 1
+            raise can.CanOperationError("bus-off: no buffer space available", errno.ENOBUFS)
+
+
+def safe_now(drives: Sequence[Any]) -> bool:
+    """No drive applies torque: none is OPERATION ENABLED (the emulated torque is zero then)."""
+    return all(d.state is not DriveState.OPERATION_ENABLED for d in drives)
+
+
+def install(
+    emulator: Any, faults: Sequence[Fault], *, seed: int = 0, auto_arm: bool = False
+) -> FaultInjector | None:
+    """A :class:`FaultInjector` for ``faults`` on ``emulator`` (None without faults)."""
+    if not faults:
+        return None
+    # fresh Fault objects: a parsed list may be used for more than one run
+    fresh = [Fault(f.kind, dict(f.args), f.at_s, f.spec) for f in faults]
+    return FaultInjector(emulator, fresh, seed=seed, armed_auto=auto_arm)
