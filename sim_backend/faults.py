@@ -18,6 +18,7 @@ import collections
 import dataclasses
 import errno
 import random
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -233,6 +234,11 @@ class FaultInjector:
     _error_p: float = 0.0
     _send_fail: int = 0  # the master's next sends that fail (bus-off)
     safe_cycle: int | None = None  # the SYNC by which, after a fault, no drive was OPERATION ENABLED
+    #: master-hang: (monotonic s, SYNC) of the last master heartbeat the drives heard, and of the
+    #: first drive's heartbeat-consumer timeout after it (the drives' watch runs on their clock)
+    last_master_hb: tuple[float, int] | None = None
+    consumer_trip: tuple[float, int] | None = None
+    _trips0: int | None = None
 
     def __post_init__(self) -> None:
         emu = self.emulator
@@ -243,6 +249,7 @@ class FaultInjector:
         bus.send = self._send_out  # the drives' canopen network and the sensor both send here
         self._sensor_ids = frozenset(can_id(emu.netft.base, op) for op in (OP_READ_GAUGES, OP_GAUGES_B))
         self._tpdo_ids = frozenset(i for d in emu.drives for i in d.tx_cob_ids)
+        self._master_hb_id = 0x700 + emu.cfg.drives.master_node_id
 
     # ------------------------------------------------------------------ timing
     def arm(self) -> None:
@@ -317,9 +324,8 @@ class FaultInjector:
                     dataclasses.replace(s, stiffness_n_per_m=s.stiffness_n_per_m * a["factor"])
                 )
         elif name == "master-hang":
-            master = 0x700 + emu.cfg.drives.master_node_id
-            self._ignore_rx.add(master)
-            self.emulator.master_heartbeat_stopped = True
+            self._ignore_rx.add(self._master_hb_id)
+            self._trips0 = sum(d.consumer_timeouts for d in emu.drives)
 
     def _deliver_error(self, cls: int, ctrl: int) -> None:
         self._send(error_frame(cls, ctrl))
@@ -347,10 +353,23 @@ class FaultInjector:
         """False: the emulator does not hear this frame (a drive ignoring its RPDOs, a master heartbeat
         that no longer comes)."""
         self.note_safe()
-        return msg.arbitration_id not in self._ignore_rx
+        cid = msg.arbitration_id
+        if cid in self._ignore_rx:
+            return False
+        if cid == self._master_hb_id:
+            self.last_master_hb = (time.monotonic(), self.cycles)
+        return True
 
     def note_safe(self) -> None:
-        """Once a fault acted: remember the SYNC by which no drive applies torque any more."""
+        """Once a fault acted: remember the SYNC by which no drive applies torque any more (and,
+        after master-hang, when a drive's heartbeat consumer tripped)."""
+        drives = self.emulator.drives
+        if (
+            self._trips0 is not None
+            and self.consumer_trip is None
+            and sum(d.consumer_timeouts for d in drives) > self._trips0
+        ):
+            self.consumer_trip = (time.monotonic(), self.cycles)
         if self.safe_cycle is None and self.log and safe_now(self.emulator.drives):
             self.safe_cycle = self.cycles
 

@@ -98,3 +98,21 @@ def test_every_fault_ends_safe_with_nothing_lost(spec: str, tmp_path: Path) -> N
     else:  # a warning, recorded; the trial goes on to its end
         assert row.exit_code == 0, row
         assert any(e["what"].startswith(f"warning ({row.condition})") for e in rec.events)
+
+
+def test_the_drives_stop_at_their_configured_master_heartbeat_timeout(tmp_path: Path) -> None:
+    """master-hang inside a real trial: from the last master heartbeat a drive heard to its
+    heartbeat-consumer timeout (quick stop, EMCY 0x8130) is drives.master_heartbeat_timeout_ms,
+    measured on the drives' own clock — not a multiple of it: at least the timeout, at most one
+    master heartbeat period (the phase of the last one) plus one cycle more."""
+    from hman_driver.config import load_config
+
+    d = load_config().drives
+    row, emu, _ = fault_matrix.run_fault("master-hang", workdir=tmp_path)
+    inj = emu.faults
+    assert inj.last_master_hb is not None and inj.consumer_trip is not None
+    waited = inj.consumer_trip[0] - inj.last_master_hb[0]
+    timeout = d.master_heartbeat_timeout_ms * 1e-3
+    period = 1.0 / load_config().loop.rate_hz
+    assert timeout <= waited <= timeout + d.master_heartbeat_ms * 1e-3 + period, waited
+    assert row.detected and row.condition == "emcy" and row.safe_cycles == 0
