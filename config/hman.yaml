@@ -127,5 +127,7 @@ safety:
   max_frozen_samples: 20
   max_overrun_cycles: 100
   max_error_frames: 100
+  max_torque_error_nm: 0.02     # torque actual (0x6077) vs the torque sent, the actuation delay allowed for
+  max_torque_error_cycles: 20
   # quick_stop | hold (go on with the measured state, the estimate frozen) | warn
   estimator_reaction: quick_stop

@@ -118,6 +118,7 @@ class HMan:
         self.events: list[tuple[float, str, str]] = []  # (time, kind, text): faults, EMCY, lost nodes
         self.emcy_log: list = []  # every decoded hman_driver.emcy.Emcy, in arrival order (the supervisor's)
         self.can_errors: list[str] = []  # each error frame's class (codecs.can_error.classify)
+        self.torque_sent: tuple[float, float] = (0.0, 0.0)  # N·m in the last RPDOs, after quantising and clipping
         self._own_bus = bus is None
         self.bus = bus or open_bus(
             self.cfg.can, master_receive_ids(self.cfg), interface=interface, channel=channel
@@ -518,9 +519,8 @@ class HMan:
             if self.frame_hook is not None:
                 self.frame_hook(time.time(), msg.arbitration_id, bytes(msg.data), False)
         self.stats.frames_tx += len(self._rpdo_sync)
-        un, ut = self.kin.torques_to_forces(
-            permille_to_torque(pm[0], self._rated[0]), permille_to_torque(pm[1], self._rated[1])
-        )
+        sent = self.torque_sent = (permille_to_torque(pm[0], self._rated[0]), permille_to_torque(pm[1], self._rated[1]))
+        un, ut = self.kin.torques_to_forces(*sent)
         return Command(un, ut)
 
     def resume_supervision(self, max_frames: int = 100_000) -> int:

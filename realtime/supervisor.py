@@ -13,6 +13,7 @@ Retracting as a reaction is not implemented: every stopping reaction is a quick 
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Callable
 from typing import Any
 
@@ -40,6 +41,7 @@ CONDITIONS: dict[str, tuple[str, str]] = {
     "speed": (QUICK_STOP, "velocity above safety.max_speed_m_per_s"),
     "estimator": (QUICK_STOP, "the DEKF diverged (safety.estimator_reaction)"),
     "overrun": (QUICK_STOP, "more consecutive late cycles than safety.max_overrun_cycles"),
+    "torque_ignored": (QUICK_STOP, "torque actual (0x6077) away from the torque sent (safety.max_torque_error_*)"),
     "bad_frames": (WARN, "frames on our ids with a wrong length"),
     "can_error": (QUICK_STOP, "CAN error frames beyond safety.max_error_frames, or error-passive"),
     "bus_off": (QUICK_STOP, "the controller went bus-off or a send failed"),
@@ -66,6 +68,7 @@ class Supervisor:
         node_ids: list[int],
         robot: Any = None,
         on_event: Callable[[float, str, str], None] | None = None,
+        torque_lag_cycles: int = 2,
     ) -> None:
         self.cfg = cfg
         self.node_ids = node_ids
@@ -76,6 +79,10 @@ class Supervisor:
         self.overruns = 0
         self.error_frames = 0
         self.warned: dict[str, int] = {}
+        # the torque a TPDO reports acted over the period before its SYNC: the RPDO sent
+        # torque_lag_cycles cycles earlier (actuation_delay_cycles + 1)
+        self._sent: collections.deque[tuple[float, float]] = collections.deque(maxlen=torque_lag_cycles)
+        self.torque_off = 0
         self._last_wrench: object = None
         self._emcy_seen = len(robot.emcy_log) if robot is not None else 0
         self._err_seen = len(robot.can_errors) if robot is not None else 0
@@ -96,6 +103,8 @@ class Supervisor:
         if self.robot is not None:
             self._check_bus(st.t)
         self._check_drives(st, lost)
+        if self.robot is not None:
+            self._check_torque(st)
         self._check_sensor(st)
         self._check_motion(st)
 
@@ -157,6 +166,26 @@ class Supervisor:
                         f"node {n} left OPERATION ENABLED: {decode_state(sw).value} (statusword 0x{sw:04X})",
                         st.t,
                     )
+
+    def _check_torque(self, st: RobotState) -> None:
+        sent = self._sent
+        sent.append(self.robot.torque_sent)  # what the last cycle's RPDOs asked for
+        if not st.drives_fresh or len(sent) < sent.maxlen:
+            return
+        tol = self.cfg.max_torque_error_nm
+        off = [n for n, a, s in zip(self.node_ids, st.torque, sent[0], strict=True) if abs(a - s) > tol]
+        if not off:
+            self.torque_off = 0
+            return
+        self.torque_off += 1
+        if self.torque_off > self.cfg.max_torque_error_cycles:
+            i = self.node_ids.index(off[0])
+            self.stop(
+                "torque_ignored",
+                f"node {off[0]} does not follow its torque command: actual {st.torque[i]:.4f} N·m, sent "
+                f"{sent[0][i]:.4f} N·m, for {self.torque_off} cycles (safety.max_torque_error_nm = {tol})",
+                st.t,
+            )
 
     def _check_sensor(self, st: RobotState) -> None:
         if st.sensor_fault:  # a critical status bit or a saturated gauge: the wrench is not valid

@@ -139,7 +139,8 @@ class Trial:
         self.dekf = DualEKF(self.params)
         self.controller = InteractionController(cfg.controller)
         self.ctx = Context(contact_force_n=cfg.actions.surface_search.force_threshold_n)
-        self.supervisor = Supervisor(cfg.safety, robot.node_ids, robot, self.ctx.event)
+        lag = cfg.loop.actuation_delay_cycles + 1  # the RPDO a TPDO's torque actual answers
+        self.supervisor = Supervisor(cfg.safety, robot.node_ids, robot, self.ctx.event, lag)
         self.fault = ""  # the supervisor condition that stopped the trial ("" if none did)
         self.restitution = RestitutionEstimator(
             cfg.plant.mass_normal_kg, cfg.period_s, cfg.actions.surface_search.force_threshold_n

@@ -69,9 +69,8 @@ def test_the_matrix_covers_every_kind() -> None:
     assert kinds == set(KINDS)
 
 
-#: the kinds the supervisor cannot see yet (the report says so): nothing in the state tells
-#: a drive that ignores its RPDOs from one that follows them
-NOT_DETECTED = {"ignore-torque"}
+#: the kinds the supervisor cannot see yet (none)
+NOT_DETECTED: set[str] = set()
 
 
 @pytest.mark.parametrize("spec", fault_matrix.MATRIX_FAULTS)

@@ -172,6 +172,7 @@ class FakeRobot:
         self.emcy_log: list = []
         self.can_errors: list[str] = []
         self.stats = FakeStats()
+        self.torque_sent = (0.0, 0.0)
 
 
 def test_an_emcy_stops_naming_node_code_and_register() -> None:
@@ -286,3 +287,24 @@ def test_estimator_divergence_takes_its_configured_reaction(reaction: str) -> No
         sup.check_estimator(FakeDekf(), 1.0)
         sup.check_estimator(FakeDekf(), 1.001)
         assert len(events) == 1 and "estimator diverged" in events[0][2]
+
+
+def test_a_drive_that_does_not_follow_its_torque_stops() -> None:
+    from dataclasses import replace
+
+    robot = FakeRobot()
+    robot.torque_sent = (0.0, 0.0)
+    sup = Supervisor(replace(CFG, max_torque_error_nm=0.02, max_torque_error_cycles=3), NODES, robot)
+    # the TPDO of cycle k reports the torque sent two cycles before (actuation delay 1 + 1)
+    sent = [(0.05 * k, 0.0) for k in range(16)]
+    for k in range(8):
+        robot.torque_sent = sent[k - 1] if k else (0.0, 0.0)
+        sup.check(state(torque=sent[k - 2] if k >= 2 else (0.0, 0.0)), [])  # follows: fine
+    stuck = sent[5]
+    with pytest.raises(SafetyStop) as exc:
+        for k in range(8, 16):  # node 1 stays at the torque sent in cycle 5 (0.25 N·m)
+            robot.torque_sent = sent[k - 1]
+            sup.check(state(torque=(stuck[0], 0.0)), [])
+    assert exc.value.condition == "torque_ignored"
+    assert str(exc.value).startswith("node 1 does not follow its torque command: actual 0.2500 N·m, sent 0.4500")
+    assert k == 11  # the 4th cycle off, one beyond max_torque_error_cycles

@@ -142,6 +142,8 @@ BOUNDS: dict[str, Bound] = {
     "safety.max_frozen_samples": within(0, 1_000_000, "samples (0: off)"),
     "safety.max_overrun_cycles": within(1, 1_000_000, "cycles"),
     "safety.max_error_frames": within(0, 1_000_000, "frames"),
+    "safety.max_torque_error_nm": positive("N·m"),
+    "safety.max_torque_error_cycles": within(1, 1_000_000, "cycles"),
 }
 
 _INDEX = re.compile(r"\[\d+\]")

@@ -394,6 +394,8 @@ class SafetyConfig:
     max_frozen_samples: int = 20  # the very same force sample this many times in a row → stop (0: off)
     max_overrun_cycles: int = 100  # consecutive cycles woken more than a period late → stop
     max_error_frames: int = 100  # CAN error frames in a trial before a stop (error-passive, bus-off: at once)
+    max_torque_error_nm: float = 0.02  # |torque actual 0x6077 − torque sent| beyond this ...
+    max_torque_error_cycles: int = 20  # ... for this many consecutive cycles: the drive ignores its command
     estimator_reaction: Literal["quick_stop", "hold", "warn"] = "quick_stop"  # when the DEKF diverges
 
 
