@@ -17,6 +17,8 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import can
+
 from estimation import DekfParams, DualEKF, RestitutionEstimator, RestitutionResult
 from hman_driver.config.schema import HManConfig
 from hman_driver.robot import Command, HMan, RobotState
@@ -29,7 +31,7 @@ from .controller import InteractionController
 from .feed import EstimatorFeed, dekf_params, rebase, reopens_friction
 from .record import Series, make_row
 from .stats import CycleTimer, TimingSummary
-from .supervisor import SafetyStop, Supervisor
+from .supervisor import SafetyStop, Supervisor, bus_failed
 
 __all__ = ["Trial", "TrialResult", "dekf_params", "rebase", "reopens_friction", "summarize", "window_mean"]
 
@@ -87,8 +89,12 @@ class Trial:
         self.realtime_measures = realtime_measures and pace == "realtime"
         self.feed = EstimatorFeed(cfg)
         self.controller = InteractionController(cfg.controller)
-        self.supervisor = Supervisor(cfg.safety, robot.node_ids, drives_enabled=robot.torque_enabled)
         self.ctx = Context(contact_force_n=cfg.actions.surface_search.force_threshold_n)
+        lag = cfg.loop.actuation_delay_cycles + 1  # the RPDO a TPDO's torque actual answers
+        self.supervisor = Supervisor(
+            cfg.safety, robot.node_ids, robot, self.ctx.event, lag, drives_enabled=robot.torque_enabled
+        )
+        self.fault = ""  # the supervisor condition that stopped the trial ("" if none did)
         self.restitution = RestitutionEstimator(
             cfg.plant.mass_normal_kg, cfg.period_s, cfg.actions.surface_search.force_threshold_n
         )
@@ -129,11 +135,12 @@ class Trial:
                 robot.sync()
                 st = robot.read(t_wake + timeout)
                 t = st.t
-                self._supervise(st, t_wake)
+                self._supervise(st, t_wake, lateness)
                 in_contact = feed.measure(
                     st.x_normal, st.x_tangential, st.force_normal, st.drives_fresh, st.force_fresh
                 )
                 dekf = feed.dekf
+                self.supervisor.check_estimator(dekf, t)
                 healthy, x, xd, fh, theta = self._estimates(dekf, st)
                 action = seq.current
                 sp = seq.setpoint(t, st, ctx)
@@ -162,7 +169,10 @@ class Trial:
                 if max_cycles is not None and n >= max_cycles:
                     status, reason = "aborted", f"stopped after max_cycles = {max_cycles}"
                     break
-        except (SafetyStop, ActionError) as exc:
+        except (SafetyStop, ActionError, can.CanError) as exc:
+            if isinstance(exc, can.CanError):  # bus-off, ENOBUFS on send: a stop, never a traceback
+                exc = bus_failed(exc)
+            self.fault = getattr(exc, "condition", "action")
             status, reason = "aborted", f"{type(exc).__name__}: {exc}"
             ctx.event(rows[-1][0] if rows else 0.0, "supervisor", reason)
         except KeyboardInterrupt:
@@ -174,9 +184,11 @@ class Trial:
         return self._result(status, reason, rows, timer.summary(pacer.skipped), windows, rt)
 
     # ------------------------------------------------------------------ the cycle's steps
-    def _supervise(self, st: RobotState, t_wake: float) -> None:
-        """The supervisor's look at this cycle's state (raises SafetyStop to end the trial)."""
+    def _supervise(self, st: RobotState, t_wake: float, lateness: float) -> None:
+        """The supervisor's look at this cycle's state and timing (raises SafetyStop to end the
+        trial); the estimator is checked once this cycle's measurements are in (check_estimator)."""
         self.supervisor.check(st, self.robot.lost_drives(t_wake))
+        self.supervisor.check_timing(lateness, self.cfg.period_s, st.t)
 
     def _estimates(
         self, dekf: DualEKF, st: RobotState
