@@ -377,7 +377,11 @@ def test_sigkill_of_the_sim_mid_trial_stops_the_run_on_lost_heartbeat(
         fz = capture_fz(std, load_dbc(), cfg)
         assert len(fz) >= 100 - 10, f"{len(fz)} force samples in the capture"  # 100 SYNCs
         n = assert_recording_matches_capture(record, fz)
-        assert n >= len(fz) - 10, f"{n} cycles recorded, {len(fz)} samples on the bus"
+        # The set-up's cycles (the host-side bias averages force_sensor.bias_samples of them) are
+        # on the bus but before the trial's first recorded cycle; every later sample is recorded.
+        first = recorded_fz(record)[0][0][0]
+        assert first is not None and first >= cfg.force_sensor.bias_samples, first
+        assert n >= len(fz) - first - 10, f"{n} cycles recorded from cycle {first}, {len(fz)} samples on the bus"
     finally:
         dump.stop()
         for child in (sim, run):
