@@ -596,6 +596,13 @@ class HMan:
             self.drives[d].write_controlword(word)
 
     # ------------------------------------------------------------------ shutdown
+    def zero_torque(self) -> None:
+        """Zero torque applied now, in the cyclic phase: the zero RPDO and then a SYNC. A
+        synchronous RPDO acts at the next SYNC (CiA 301): without it the drives would go on with
+        the last cycle's torque until somebody sends one."""
+        self.write(Command())
+        self.bus.send(self._sync_msg)
+
     def shutdown(self) -> None:
         """Leave the robot safe: zero torque, quick stop + disable voltage, NMT pre-operational.
 
@@ -606,10 +613,7 @@ class HMan:
         self._shut = True
         steps = []
         if self._cyclic:
-            steps.append(("zero torque", lambda: self.write(Command())))
-            # A synchronous RPDO acts at the next SYNC (CiA 301): without this one the drives
-            # would disable with the last cycle's torque still applied.
-            steps.append(("SYNC applying zero torque", lambda: self.bus.send(self._sync_msg)))
+            steps.append(("zero torque, and the SYNC that applies it", self.zero_torque))
             for d in range(len(self.node_ids)):
                 steps.append(
                     (

@@ -238,10 +238,11 @@ class Trial:
         return None
 
     def _release(self, rt: rtsetup.RtReport | None) -> None:
-        """Zero torque until the caller shuts down (if even that fails, its shutdown still
-        runs); the real-time measures undone; the status line ended."""
+        """Zero torque applied until the caller shuts down (the zero RPDO and the SYNC that
+        applies it; if even that fails, its shutdown still runs); the real-time measures undone;
+        the status line ended."""
         with contextlib.suppress(Exception):
-            self.robot.write(Command())
+            self.robot.zero_torque()
         if rt is not None:
             rtsetup.release(rt)  # affinity, policy, memory lock as they were
         else:

@@ -262,3 +262,28 @@ def test_same_seed_and_config_give_identical_series() -> None:
     # … and another object sample (trial index) gives a different run
     c, _, _ = run("acrylic", ["tap"], trial=1)
     assert not np.array_equal(a.series["f_n"][: len(c.series)], c.series["f_n"][: len(a.series)])
+
+
+def test_a_trial_ends_with_zero_torque_applied_before_the_shutdown() -> None:
+    """Trial.run leaves the drives applying zero torque, not merely commanded it: the zero RPDO
+    is synchronous and acts at the next SYNC (CiA 301), so the release sends one. Checked on the
+    emulated drives (inline, in this thread) before HMan.shutdown() runs."""
+    from sim_backend import inline_emulator
+
+    cfg = load_config(overrides=NEAR)
+    bus, emu = inline_emulator(cfg, "sponge")
+    try:
+        robot = HMan(cfg, bus=bus)
+        try:
+            robot.setup()
+            applied: list[list[float]] = []
+            tr = Trial(robot, cfg, ["indentation"], pace="flat-out",
+                       on_cycle=lambda _row: applied.append([d.torque_command_nm for d in emu.drives]))
+            res = tr.run(max_cycles=2500)  # pressing into the sponge: the drives apply torque
+            assert res.status == "aborted"
+            assert min(abs(t) for t in applied[-1]) > 1e-3  # N·m, in the last cycle
+            assert [d.torque_command_nm for d in emu.drives] == [0.0, 0.0]
+        finally:
+            robot.shutdown()
+    finally:
+        bus.shutdown()
