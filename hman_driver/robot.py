@@ -655,11 +655,15 @@ class HMan:
                     lambda n=n: self.network.send_message(0x000, bytes([0x80, n])),
                 )
             )
+        interrupted: BaseException | None = None
         for what, fn in steps:
             try:
                 fn()
             except Exception as exc:  # keep going: the remaining steps still make the robot safer
                 log.error("shutdown: %s failed: %s", what, exc)
+            except (KeyboardInterrupt, SystemExit) as exc:  # Ctrl-C / SIGTERM mid-shutdown: finish first
+                log.error("shutdown: %s interrupted (%s); finishing the shutdown", what, type(exc).__name__)
+                interrupted = interrupted or exc
         self._cyclic = False
         self._stop_notifier()
         if self._master_hb is not None:  # last: the drives are already stopped and disabled
@@ -670,6 +674,8 @@ class HMan:
             self._master_hb = None
         if self._own_bus:
             self.bus.shutdown()
+        if interrupted is not None:
+            raise interrupted
 
     def _alive_drives(self) -> list[int]:
         """Drive indices that answer (set up, heartbeat not lost), for the shutdown's SDO check."""

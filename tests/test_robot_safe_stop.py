@@ -101,3 +101,29 @@ def test_each_drive_gets_its_own_torque_scaling() -> None:
     finally:
         robot.shutdown()
         tap.shutdown()
+
+
+def test_ctrl_c_during_shutdown_does_not_skip_the_remaining_steps(rig, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A KeyboardInterrupt raised inside one shutdown step (a Ctrl-C arriving then) is held until
+    every later step ran: the other drive is still quick-stopped and both get NMT pre-operational
+    (CiA 301: 0x000, data 80 nn); then the interrupt goes on to the caller."""
+    robot, _emu, tap = rig
+    robot.setup()
+    for _ in range(5):
+        cycle(robot, Command(1.0, 0.0))
+    drain(tap)
+    real = robot.send_controlword
+    calls: list[int] = []
+
+    def interrupted_once(d: int, word: int) -> None:
+        calls.append(d)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        real(d, word)
+
+    monkeypatch.setattr(robot, "send_controlword", interrupted_once)
+    with pytest.raises(KeyboardInterrupt):
+        robot.shutdown()
+    frames = drain(tap)
+    assert (0x302, b"\x02\x00") in frames  # node 2's quick stop, after node 1's was interrupted
+    assert (0x000, b"\x80\x01") in frames and (0x000, b"\x80\x02") in frames
