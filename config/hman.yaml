@@ -11,6 +11,8 @@ drives:
   nodes:
     - {name: motor1, node_id: 1, motor_sign: 1}
     - {name: motor2, node_id: 2, motor_sign: 1}
+  # per node also: torque_sign (-1: a motor wired with reversed polarity; hman calibrate axes) and
+  # encoder_home_rad (the drive's reading at home; null: the pose at set-up is home; encoder-zero)
   # Per-mille torques (0x6071, 0x6077, 0x6072) are per mille of: rated_torque (0x6076, written
   # from rated_torque_nm; null: read from the drive), rated_current (the drive's rated current
   # times torque_constant_nm_per_a, e.g. a Nanotec C5-E) or explicit (rated_torque_nm as given).
@@ -50,6 +52,10 @@ force_sensor:                 # ATI F/T on its NETCANOEM CAN board (manual 9610-
   setup_timeout_s: 0.1        # per set-up request (firmware, calibration, matrix rows, ...)
   bias_samples: 32            # gauge vectors averaged at rest for the host-side bias
   bias_timeout_s: 0.2
+  bias: setup                 # setup: taken at every set-up | saved: saved_bias (hman calibrate sensor-bias)
+  saved_bias: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # N, N·m in the sensor's own axes (with bias: saved)
+  # the finger frame turned from the axes above (right-handed, about ⊥, ∥ and the vertical ⊥ × ∥)
+  rotation: {about_normal_rad: 0.0, about_tangential_rad: 0.0, about_vertical_rad: 0.0}
 
 kinematics:
   pulley_radius_m: 0.015
@@ -68,6 +74,7 @@ plant:                        # the emulator's robot (sim_backend); unused on th
   seed: 0
   stiction_velocity_m_per_s: 0.0001
   sensor_bias_n: [0.3, -0.2, 0.5]
+  encoder_offset_rad: [0.0, 0.0]   # what the emulated encoders read at home
 
 loop:
   rate_hz: 1000.0

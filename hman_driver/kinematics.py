@@ -7,7 +7,9 @@ One cable loops over both motor pulleys; the carriage position is (``docs/conven
 so both motors turning the same way move the carriage along x, opposite ways along y. Power
 balance τ·q̇ = F·ṗ gives τ = Jᵀ F and F = J⁻ᵀ τ. The finger frame (⊥, ∥) is the carriage frame
 with the axis assignment and signs from config. Every map here is linear, so the same functions
-serve positions, velocities and increments.
+serve positions, velocities and increments. Per drive, ``motor_sign`` turns both its angle and its
+torque into the model's direction, ``torque_sign`` its torque alone (a motor wired with reversed
+polarity, docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from .config.schema import DrivesConfig, KinematicsConfig
 class HManKinematics:
     """Motor angles ↔ finger-frame positions and motor torques ↔ finger-frame forces."""
 
-    __slots__ = ("_n_idx", "_n_sign", "_t_idx", "_t_sign", "half_r", "r", "signs")
+    __slots__ = ("_n_idx", "_n_sign", "_t_idx", "_t_sign", "half_r", "r", "signs", "torque_signs")
 
     def __init__(self, kin: KinematicsConfig, drives: DrivesConfig | None = None) -> None:
         self.r = kin.pulley_radius_m
@@ -33,6 +35,11 @@ class HManKinematics:
         )
         # Per-motor sign between the drive's reported direction and the model's q.
         self.signs = tuple(float(n.motor_sign) for n in drives.nodes) if drives else (1.0, 1.0)
+        # ... and between the drive's torque and the model's τ: a motor wired with reversed
+        # polarity (torque_sign -1) turns against its encoder's count.
+        self.torque_signs = (
+            tuple(float(n.motor_sign * n.torque_sign) for n in drives.nodes) if drives else (1.0, 1.0)
+        )
 
     # carriage (px, py) ↔ finger (⊥, ∥)
     def _to_finger(self, px: float, py: float) -> tuple[float, float]:
@@ -61,9 +68,9 @@ class HManKinematics:
         """Finger-frame force on the end effector (N) → motor torques (N·m, drive direction): τ = Jᵀ F."""
         fx, fy = self._to_carriage(normal, tangential)
         t1, t2 = self.half_r * (fx + fy), self.half_r * (fx - fy)
-        return self.signs[0] * t1, self.signs[1] * t2
+        return self.torque_signs[0] * t1, self.torque_signs[1] * t2
 
     def torques_to_forces(self, tau1: float, tau2: float) -> tuple[float, float]:
         """Motor torques (N·m, drive direction) → finger-frame force (N): F = J⁻ᵀ τ."""
-        t1, t2 = self.signs[0] * tau1, self.signs[1] * tau2
+        t1, t2 = self.torque_signs[0] * tau1, self.torque_signs[1] * tau2
         return self._to_finger((t1 + t2) / self.r, (t1 - t2) / self.r)

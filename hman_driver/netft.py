@@ -55,6 +55,59 @@ log = logging.getLogger(__name__)
 Exchange = Callable[[int, bytes, Sequence[int]], dict[int, bytes]]
 
 
+_UNIT = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+def axis_vector(axis: str) -> np.ndarray:
+    """``"+z"`` → (0, 0, 1), ``"-x"`` → (−1, 0, 0)."""
+    return (1.0 if axis[0] == "+" else -1.0) * np.array(_UNIT[axis[1]])
+
+
+def _about(axis: int, angle: float) -> np.ndarray:
+    """Right-handed rotation by ``angle`` about basis vector ``axis`` (0, 1, 2)."""
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = (axis + 1) % 3, (axis + 2) % 3
+    r = np.eye(3)
+    r[i, i], r[i, j], r[j, i], r[j, j] = c, -s, s, c
+    return r
+
+
+def nominal_axes(cfg: ForceSensorConfig) -> np.ndarray:
+    """B: rows ⊥, ∥, vertical (= ⊥ × ∥) in sensor axes, as ``normal_axis``/``tangential_axis`` say."""
+    n, t = axis_vector(cfg.normal_axis), axis_vector(cfg.tangential_axis)
+    return np.vstack([n, t, np.cross(n, t)])
+
+
+def finger_rotation(cfg: ForceSensorConfig) -> np.ndarray:
+    """R = R_vertical · R_tangential · R_normal in the nominal finger basis (⊥, ∥, vertical):
+    column k is where finger axis k really points, in nominal finger coordinates."""
+    r = cfg.rotation
+    return _about(2, r.about_vertical_rad) @ _about(1, r.about_tangential_rad) @ _about(0, r.about_normal_rad)
+
+
+def finger_axes(cfg: ForceSensorConfig) -> np.ndarray:
+    """Columns: the finger's ⊥, ∥ and vertical axes in sensor axes, rotation included (Bᵀ R).
+    The one declaration of the mounting: the master's correction and the emulated sensor use it."""
+    return nominal_axes(cfg).T @ finger_rotation(cfg)
+
+
+def frame_correction(cfg: ForceSensorConfig) -> np.ndarray:
+    """Q = Bᵀ (BᵀR)ᵀ: sensor axes → axes in which ``normal_axis``/``tangential_axis`` read the
+    finger's ⊥ and ∥ (identity without a rotation)."""
+    return nominal_axes(cfg).T @ finger_axes(cfg).T
+
+
+def rotation_from_push(direction: np.ndarray, cfg: ForceSensorConfig) -> tuple[float, float]:
+    """(about_vertical_rad, about_tangential_rad) that make ``direction`` (a push along the
+    finger's ⊥, in the sensor's own axes) the finger's ⊥: with R as in :func:`finger_rotation`,
+    R·e⊥ = (cos β cos γ, cos β sin γ, −sin β) in nominal finger coordinates; the rotation about
+    ⊥ itself leaves e⊥ where it is, so one push cannot show it."""
+    c = nominal_axes(cfg) @ np.asarray(direction, dtype=float)
+    gamma = float(np.arctan2(c[1], c[0]))
+    beta = float(np.arctan2(-c[2], np.hypot(c[0], c[1])))
+    return gamma, beta
+
+
 class SensorSetupError(RuntimeError):
     """The sensor's set-up failed; ``str()`` names the sensor, the step and what was wrong."""
 
@@ -158,7 +211,7 @@ class NetFtClient:
             )
         serial = decode_serial(self._ask(exchange, "read serial number", OP_SERIAL)[OP_SERIAL])
         try:
-            self.calibration = Calibration(rows, cpf, cpt, fu, tu)
+            self.calibration = Calibration(rows, cpf, cpt, fu, tu, frame=frame_correction(self.cfg))
         except ValueError as exc:
             raise SensorSetupError(f"{self.name()}: calibration slot {slot}: {exc}") from None
         self.info = SensorInfo(
@@ -187,6 +240,17 @@ class NetFtClient:
     def set_bias(self, gauges: np.ndarray) -> None:
         """The host-side bias: a gauge vector taken at rest (the board has no bias command)."""
         self.bias = np.asarray(gauges, dtype=float).reshape(6)
+
+    def sensor_wrench(self, gauges: np.ndarray) -> np.ndarray:
+        """C·gauges in N and N·m in the sensor's own axes (no rotation, no bias); set up first."""
+        assert self.calibration is not None, "set_up() first"
+        return self.calibration.sensor_si @ np.asarray(gauges, dtype=float)
+
+    def set_saved_bias(self, wrench: Sequence[float]) -> None:
+        """The bias from a wrench in the sensor's own axes (``force_sensor.saved_bias``): the
+        gauge vector C⁻¹·w that the calibration maps to it."""
+        assert self.calibration is not None, "set_up() first"
+        self.set_bias(np.linalg.solve(self.calibration.sensor_si, np.asarray(wrench, dtype=float)))
 
     # ------------------------------------------------------------------ cyclic
     def begin(self) -> None:

@@ -210,8 +210,9 @@ class HMan:
 
     # ------------------------------------------------------------------ set-up phase
     def setup(self, enable: bool = True, bias: bool = True, zero: bool = True) -> None:
-        """Configure, start and enable both drives; bias the force sensor; zero the encoders at
-        the current (home) pose."""
+        """Configure, start and enable both drives; bias the force sensor (``force_sensor.bias``
+        saved: the saved bias instead); zero the encoders at the current (home) pose, or from
+        ``drives.nodes[].encoder_home_rad`` where saved."""
         from .drive import Cia402Drive  # canopen master side
         from .heartbeat import HeartbeatMonitor
 
@@ -236,11 +237,17 @@ class HMan:
             for drive in self.drives:
                 drive.enable()
             self._controlword = [int(Cw.ENABLE_OPERATION)] * len(self.node_ids)
+        homes = [n.encoder_home_rad for n in cfg.drives.nodes]
+        saved_zero = all(h is not None for h in homes)  # drives.nodes[].encoder_home_rad (calibrate encoder-zero)
+        if saved_zero:  # before the first cyclic read: no cycle sees the positions unzeroed
+            self._q_offset = [float(h) for h in homes]  # type: ignore[arg-type]
         self.begin_cyclic()
         self.setup_force_sensor()
-        if bias:
+        if cfg.force_sensor.bias == "saved":  # force_sensor.saved_bias (hman calibrate sensor-bias)
+            self.netft.set_saved_bias(cfg.force_sensor.saved_bias)
+        elif bias:
             self.bias_force_sensor()
-        if zero:
+        if zero and not saved_zero:
             self.zero_encoders()
 
     def _start_master_heartbeat(self) -> None:
@@ -328,12 +335,19 @@ class HMan:
         cal = self.netft.calibration  # set: samples arrive only once it is (NetFtClient._sample)
         return cal.wrench(gauges[-1], self.netft.bias)  # type: ignore[union-attr]
 
+    @property
+    def encoder_zero_rad(self) -> tuple[float, float]:
+        """Each drive's position actual (rad, drive direction) that reads as the home pose:
+        ``RobotState.q`` + this = what the encoder reports."""
+        return self._q_offset[0], self._q_offset[1]
+
     def zero_encoders(self) -> None:
         """Declare the current pose the home pose (x⊥ = x∥ = 0)."""
         self.sync()
         st = self.read(time.perf_counter() + 0.2)
         self.write(Command())
         self._q_offset = [self._q_offset[0] + st.q[0], self._q_offset[1] + st.q[1]]
+        self._prev_x = (0.0, 0.0)  # that pose is home now: the next cycle's velocity is from there
 
     # ------------------------------------------------------------------ cyclic phase
     def sync(self) -> None:

@@ -95,6 +95,7 @@ class Emulator:
         self._started = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
+        self._encoder_offset = cfg.plant.encoder_offset_rad
         self._feedback()
 
     def _surface(self, obj: object, rng: np.random.Generator) -> SurfaceParams | None:
@@ -180,8 +181,9 @@ class Emulator:
         p = self.plant
         q1, q2 = self.kin.inverse(p.x_normal, p.x_tangential)
         w1, w2 = self.kin.inverse(p.v_normal, p.v_tangential)
-        self.drives[0].set_feedback(q1, w1, t1)
-        self.drives[1].set_feedback(q2, w2, t2)
+        off1, off2 = self._encoder_offset  # what the encoders read at home (plant.encoder_offset_rad)
+        self.drives[0].set_feedback(q1 + off1, w1, t1)
+        self.drives[1].set_feedback(q2 + off2, w2, t2)
 
     def poll(self, now: float | None = None) -> None:
         """Send what is due by time rather than by frame (heartbeats)."""

@@ -331,7 +331,8 @@ class Calibration:
 
     ``matrix``: the six rows (Fx, Fy, Fz, Tx, Ty, Tz) × (SG0 … SG5) in the calibration's units
     times counts per unit. Rows 0-2 are divided by counts per force, rows 3-5 by counts per
-    torque, and scaled from the calibration's units to SI, once."""
+    torque, and scaled from the calibration's units to SI, once. ``frame``: the wrench in other
+    axes than the sensor's (``si``; ``sensor_si`` stays in the sensor's own)."""
 
     def __init__(
         self,
@@ -340,6 +341,7 @@ class Calibration:
         counts_per_torque: float,
         force_unit: int = UNIT_N,
         torque_unit: int = UNIT_NM,
+        frame: np.ndarray | None = None,
     ) -> None:
         m = np.asarray(matrix, dtype=float)
         if m.shape != (6, 6):
@@ -353,7 +355,14 @@ class Calibration:
         self.counts_per_torque = counts_per_torque
         self.force_unit = force_unit
         self.torque_unit = torque_unit
-        self.si = m * scale[:, None]
+        self.sensor_si = m * scale[:, None]  # gauges → wrench in the sensor's own axes
+        # ``frame`` (3 × 3, orthogonal) turns forces and torques alike into other axes, once
+        # (the finger mounting, hman_driver.netft.frame_correction): no cost per sample
+        self.si = self.sensor_si
+        if frame is not None and not np.array_equal(frame, np.eye(3)):
+            rot = np.eye(6)
+            rot[:3, :3] = rot[3:, 3:] = frame
+            self.si = rot @ self.sensor_si
 
     @property
     def units(self) -> tuple[str, str]:

@@ -69,6 +69,9 @@ BOUNDS: dict[str, Bound] = {
     "drives.torque_constant_nm_per_a": positive("N·m/A"),
     "drives.nodes[].rated_torque_nm": positive("N·m"),
     "drives.nodes[].torque_constant_nm_per_a": positive("N·m/A"),
+    # a CiA 402 position actual (0x6064) is INTEGER32: |increments| < 2^31; at the finest
+    # resolution the schema admits that is no more than 2π·2^31 rad, check_config checks it per drive
+    "drives.nodes[].encoder_home_rad": within(-2 * math.pi * 2**31, 2 * math.pi * 2**31, "radians of the motor"),
     "drives.state_timeout_s": positive("seconds"),
     "drives.pdos[].inhibit_time_ms": within(0, 6553.5, "ms (0x180x:03, 100 µs steps in 16 bits)"),
     "drives.pdos[].event_timer_ms": within(0, _U16, "ms (0x180x:05, UNSIGNED16)"),
@@ -78,6 +81,11 @@ BOUNDS: dict[str, Bound] = {
     "force_sensor.bias_samples": within(1, 100_000, "gauge samples averaged at rest"),
     "force_sensor.response_timeout_s": positive("seconds"),
     "force_sensor.bias_timeout_s": positive("seconds"),
+    # a wrench within any ATI transducer's range (the largest, an Omega250, is 16 kN / 1.8 kN·m)
+    "force_sensor.saved_bias[]": within(-20_000, 20_000, "N or N·m (a bias in the sensor's axes)"),
+    "force_sensor.rotation.about_normal_rad": within(-math.pi, math.pi, "radians"),
+    "force_sensor.rotation.about_tangential_rad": within(-math.pi, math.pi, "radians"),
+    "force_sensor.rotation.about_vertical_rad": within(-math.pi, math.pi, "radians"),
     "kinematics.pulley_radius_m": positive("metres"),
     "plant.mass_normal_kg": positive("kg"),
     "plant.mass_tangential_kg": positive("kg"),
@@ -89,6 +97,8 @@ BOUNDS: dict[str, Bound] = {
     "plant.substeps": within(1, 10_000, "integration steps per period"),
     "plant.seed": Bound(0, expected="a seed >= 0"),
     "plant.stiction_velocity_m_per_s": positive("m/s"),
+    "plant.sensor_bias_n[]": within(-1000, 1000, "N (the emulated gauges' offset)"),
+    "plant.encoder_offset_rad[]": within(-1e5, 1e5, "radians of the motor"),
     "loop.rate_hz": within(1, 10_000, "Hz"),
     "loop.cycle_timeout_s": positive("seconds"),
     "loop.spin_s": non_negative("seconds"),
@@ -203,6 +213,21 @@ def check_config(cfg: HManConfig) -> None:
             "actions.indentation.min_force_n", ind.min_force_n, f"below max_force_n = {ind.max_force_n:g} N"
         )
     _check_pdos(cfg)
+    _check_encoder_home(cfg)
+
+
+def _check_encoder_home(cfg: HManConfig) -> None:
+    """Both drives have a saved home or neither (a half-saved zero would mix two home poses), and
+    each one fits the drive's INTEGER32 position actual."""
+    nodes = cfg.drives.nodes
+    homes = [n.encoder_home_rad for n in nodes]
+    limit = 2 * math.pi * 2**31 / cfg.drives.encoder_increments_per_rev
+    for i, h in enumerate(homes):
+        key = f"drives.nodes[{i}].encoder_home_rad"
+        if (h is None) != (homes[0] is None):
+            raise BoundError(key, h, "a value on every drive or on none (hman calibrate encoder-zero saves both)")
+        if h is not None and abs(h) >= limit:
+            raise BoundError(key, h, f"|value| below 2^31 increments = {limit:.6g} rad (0x6064 is INTEGER32)")
 
 
 def _check_pdos(cfg: HManConfig) -> None:

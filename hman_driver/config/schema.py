@@ -103,6 +103,12 @@ class DriveNodeConfig:
     name: str
     node_id: int
     motor_sign: Literal[1, -1] = 1  # +1 if the drive's positive direction is the model's +q
+    # +1 if a positive torque turns the motor the way its encoder counts up; -1: a motor wired
+    # with reversed polarity (torque opposite to the encoder's count). `hman calibrate axes`.
+    torque_sign: Literal[1, -1] = 1
+    # The drive's position actual at the home pose (rad of the motor, drive direction). None:
+    # the pose at set-up is home (HMan.zero_encoders). `hman calibrate encoder-zero` saves it.
+    encoder_home_rad: float | None = None
     eds_file: str | None = None  # this drive's own EDS (relative to the config); None: drives.eds_file
     # Torque scaling of this drive when it differs from the drives' one (a drive of another
     # vendor, see its own eds_file); None: the drives-level value.
@@ -201,6 +207,18 @@ class KeyedValueError(ValueError):
 
 
 @dataclass(frozen=True)
+class SensorRotation:
+    """The finger frame's rotation relative to the sensor axes that ``normal_axis`` and
+    ``tangential_axis`` name: R = R_vertical · R_tangential · R_normal, each about that finger axis
+    (vertical = ⊥ × ∥), right-handed, radians (docs/force-sensor.md, "Mounting rotation").
+    `hman calibrate sensor-rotation` measures about_vertical and about_tangential."""
+
+    about_normal_rad: float = 0.0
+    about_tangential_rad: float = 0.0
+    about_vertical_rad: float = 0.0
+
+
+@dataclass(frozen=True)
 class ForceSensorConfig:
     """ATI F/T transducer on its CAN board (NETCANOEM, ATI manual 9610-05-1030).
 
@@ -217,6 +235,11 @@ class ForceSensorConfig:
     setup_timeout_s: float = 0.1  # per set-up request (calibration, matrix row, serial, ...)
     bias_samples: int = 32  # gauge samples averaged at rest for the host-side bias
     bias_timeout_s: float = 0.2
+    # setup: the bias is taken at every set-up (bias_samples at rest, zero torque); saved: the
+    # set-up takes none and subtracts saved_bias (`hman calibrate sensor-bias`), docs/force-sensor.md
+    bias: Literal["setup", "saved"] = "setup"
+    saved_bias: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # N, N·m, sensor axes
+    rotation: SensorRotation = field(default_factory=SensorRotation)
 
     def __post_init__(self) -> None:
         if not 0 <= self.base_id <= 0x7F:
@@ -259,6 +282,9 @@ class PlantConfig:
     seed: int = 0
     stiction_velocity_m_per_s: float = 1e-4  # |ẋ∥| below this: stiction band
     sensor_bias_n: tuple[float, float, float] = (0.3, -0.2, 0.5)  # offset the bias command removes
+    # What each emulated drive's position actual reads at the home pose (rad of the motor): an
+    # incremental encoder counts from where it powered up (`hman calibrate encoder-zero`).
+    encoder_offset_rad: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)

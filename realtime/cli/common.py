@@ -253,9 +253,13 @@ class Target:
 
 
 @contextlib.contextmanager
-def target(args: argparse.Namespace, cfg: HManConfig, bilateral: bool = False) -> Iterator[Target]:
+def target(
+    args: argparse.Namespace, cfg: HManConfig, bilateral: bool = False, emulator_cfg: HManConfig | None = None
+) -> Iterator[Target]:
     """Yield the bus target. Without ``--interface`` the built-in emulator answers inline, in the
-    loop's own thread (sim_backend.inline): no thread hand-off, so real-time pacing holds."""
+    loop's own thread (sim_backend.inline): no thread hand-off, so real-time pacing holds.
+    ``emulator_cfg``: the emulated robot as it really is, when it differs from ``cfg`` (what the
+    master believes; ``hman calibrate --sim-overlay``)."""
     if args.interface:
         check_bus_args(args)
         yield Target(cfg, args.interface, args.channel)
@@ -265,7 +269,7 @@ def target(args: argparse.Namespace, cfg: HManConfig, bilateral: bool = False) -
 
     try:
         bus, emu = inline_emulator(
-            cfg,
+            emulator_cfg or cfg,
             getattr(args, "object", None),
             seed=getattr(args, "seed", None),
             trial=getattr(args, "trial", 0),

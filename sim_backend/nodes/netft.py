@@ -60,6 +60,7 @@ from hman_driver.codecs.netft import (
     encode_units,
 )
 from hman_driver.config.schema import ForceSensorConfig, PlantConfig
+from hman_driver.netft import finger_axes
 
 EMULATED_SERIAL = "EMULATED"
 EMULATED_FIRMWARE = Firmware(3, 8, 0)  # an emulated version with every opcode of the manual
@@ -119,14 +120,12 @@ class EmulatedNetFt:
         self.noise = np.array([plant.force_noise_std_n] * 3 + [plant.torque_noise_std_nm] * 3)
         # the gauges' offset at power-up (what the host's bias removes)
         self.offset = self._to_gauges @ np.array([*plant.sensor_bias_n, 0.0, 0.0, 0.0])
-        self._axes = (
-            ("xyz".index(cfg.normal_axis[1]), 1.0 if cfg.normal_axis[0] == "+" else -1.0),
-            ("xyz".index(cfg.tangential_axis[1]), 1.0 if cfg.tangential_axis[0] == "+" else -1.0),
-        )
         self._noise_gauges = self._to_gauges * self.noise
-        (i_n, s_n), (i_t, s_t) = self._axes
-        self._normal_gauges = s_n * self._to_gauges[:, i_n]
-        self._tangential_gauges = s_t * self._to_gauges[:, i_t]
+        # the finger's ⊥ and ∥ in sensor axes: the configured axes, turned by force_sensor.rotation
+        # (a sensor mounted askew: its config is the truth the master's calibration must find)
+        axes = finger_axes(cfg)
+        self._normal_gauges = self._to_gauges[:, :3] @ axes[:, 0]
+        self._tangential_gauges = self._to_gauges[:, :3] @ axes[:, 1]
         self._normal_list = self._normal_gauges.tolist()  # the hot path's plain-float copies
         self._tangential_list = self._tangential_gauges.tolist()
         self._noise_rows: list[list[float]] = []
