@@ -362,3 +362,36 @@ def test_a_calibration_that_cannot_conclude_is_one_line(tmp_path: Path, capsys: 
     err = capsys.readouterr().err.strip()
     assert err.startswith("hman calibrate sensor-rotation: no contact within") and "\n" not in err
     assert not out.exists()
+
+
+class Terminal(io.StringIO):
+    """The operator's keyboard: typed lines, on a terminal."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_operator_answers_on_a_terminal(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sim = tmp_path / "robot.yaml"  # motor 2 mounted the other way round: +⊥ goes sideways (+∥)
+    sim.write_text(yaml.safe_dump(nodes(motor2={"motor_sign": -1})))
+    out = tmp_path / "axes.yaml"
+    argv = ["calibrate", "axes", "--object", "sponge", "--pace", "flat-out", "--sim-overlay", str(sim)]
+    # y: go ahead; then what the operator sees: +⊥ went sideways the sliding way, +∥ toward the object
+    monkeypatch.setattr("sys.stdin", Terminal("y\ns\nt\n"))
+    assert main([*argv, "--out", str(out)]) == 0, capsys.readouterr().err
+    printed = capsys.readouterr().out
+    assert "kinematics.normal_axis: '+x' → '+y'" in printed and "operator: +⊥ went +∥, +∥ went +⊥" in printed
+    kin = load_config(overlays=[out]).kinematics
+    assert (kin.normal_axis, kin.tangential_axis) == ("+y", "+x")
+    monkeypatch.setattr("sys.stdin", Terminal("y\nq\n"))  # the operator stops it: nothing saved
+    out.unlink()
+    assert main([*argv, "--out", str(out)]) == 1
+    assert capsys.readouterr().err.strip() == "hman calibrate axes: stopped by the operator; nothing saved"
+    assert not out.exists()
+
+
+def test_a_rotation_beyond_half_a_turn_names_its_key() -> None:
+    with pytest.raises(ConfigError, match=r"force_sensor\.rotation\.about_vertical_rad.*radians in -3\.14159"):
+        load_config(overrides={"force_sensor": {"rotation": {"about_vertical_rad": 4.0}}})

@@ -12,9 +12,18 @@ from pathlib import Path
 from typing import Any
 
 from hman_driver.config import HManConfig, load_config
+from hman_driver.config.loader import to_plain
 
 from ..calibrate import CalibrationError
-from ..calibrate_overlay import OverlayError, Setting, describe, merge_settings, read_existing, render
+from ..calibrate_overlay import (
+    OverlayError,
+    Setting,
+    describe,
+    merge_settings,
+    read_existing,
+    render,
+    value_at,
+)
 from .common import UsageError, add_bus_args, add_overlay_args, check_output_file, is_real_bus, load, target
 
 
@@ -298,7 +307,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{name}: {line}")
     print(f"{name}: {'would change' if args.preview else 'changed'} in {out}:")
     print("\n".join(describe(settings)))
-    kept = _other_keys(existing, settings)
+    kept = _other_keys(existing, settings, cfg)
     if kept:
         print(f"{name}: kept from {out}: {', '.join(kept)}")
     if not args.preview:
@@ -310,10 +319,18 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _other_keys(existing: dict[str, Any], settings: list[Setting]) -> list[str]:
-    """The leaf keys of ``existing`` that this calibration does not set (lists as one key)."""
+def _other_keys(existing: dict[str, Any], settings: list[Setting], cfg: HManConfig) -> list[str]:
+    """The leaf keys of ``existing`` that this calibration does not set, less a list item's keys
+    that only repeat the config in use (``drives.nodes`` is written whole: name, node_id …)."""
     mine = {s.key for s in settings}
+    plain = to_plain(cfg)
     out: list[str] = []
+
+    def scaffolding(path: str, value: Any) -> bool:
+        try:
+            return "[" in path and value_at(plain, path) == value
+        except (KeyError, IndexError, TypeError):
+            return False
 
     def walk(node: Any, path: str) -> None:
         if isinstance(node, dict):
@@ -322,7 +339,7 @@ def _other_keys(existing: dict[str, Any], settings: list[Setting]) -> list[str]:
         elif isinstance(node, list) and node and all(isinstance(i, dict) for i in node):
             for i, item in enumerate(node):
                 walk(item, f"{path}[{i}]")
-        elif path not in mine:
+        elif path not in mine and not scaffolding(path, node):
             out.append(path)
 
     walk(existing, "")
