@@ -28,6 +28,7 @@ from realtime.calibrate_encoder import measure_encoder_zero
 from realtime.calibrate_sensor import measure_sensor_bias, measure_sensor_rotation
 from realtime.cli import main
 from sim_backend import inline_emulator
+from sim_backend.faults import safe_now
 from sim_backend.nodes.netft import EmulatedNetFt
 
 CFG = load_config()
@@ -60,7 +61,9 @@ def on_emulator(
         cfg = load_config(overrides=belief)
         with HMan(cfg, bus=bus) as robot:
             robot.setup(**setup)
-            return fn(robot, cfg, emu)
+            result = fn(robot, cfg, emu)
+        assert safe_now(emu.drives)  # the calibration left no drive enabled (after shutdown)
+        return result
     finally:
         bus.shutdown()
 
