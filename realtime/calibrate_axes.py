@@ -30,6 +30,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
+from hman_driver.codecs.scaling import rad_to_increments
 from hman_driver.config import HManConfig
 from hman_driver.kinematics import HManKinematics
 from hman_driver.robot import Command, HMan, RobotState
@@ -76,10 +77,8 @@ def _axis_command(axis: str, force: float) -> Command:
 
 
 def _increments(q: tuple[float, float], kin: HManKinematics, inc: int) -> tuple[int, int]:
-    return (
-        round(kin.signs[0] * q[0] * inc / (2 * math.pi)),
-        round(kin.signs[1] * q[1] * inc / (2 * math.pi)),
-    )
+    """Motor angles as increments in the model's direction (motor_sign applied)."""
+    return rad_to_increments(kin.signs[0] * q[0], inc), rad_to_increments(kin.signs[1] * q[1], inc)
 
 
 def pulse(cycles: Cycles, axis: str) -> Pulse:
@@ -89,7 +88,6 @@ def pulse(cycles: Cycles, axis: str) -> Pulse:
     speed = cfg.actions.surface_search.speed_m_per_s
     st0 = cycles.idle(3)
     force, k = 0.0, 0
-    st = st0
     while True:
         st = cycles.read()
         moved = math.hypot(st.x_normal - st0.x_normal, st.x_tangential - st0.x_tangential)
