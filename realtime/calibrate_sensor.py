@@ -39,8 +39,9 @@ from .clock import Pace
 from .controller import saturate
 
 BIAS_SAMPLES = 500
-#: at zero torque the finger must stay within this of where it was (m): 100 increments of the
-#: default encoders and pulley, ~10× what motor noise drifts the emulated carriage in the window
+#: at zero torque the finger must stay within this of where it was (m): ~200 increments of one
+#: motor (1.18 µm each); motor noise alone drifts the free emulated carriage ~0.1 mm in the 0.5 s
+#: window, a contact released at zero torque pushes it mm away
 BIAS_MAX_TRAVEL_M = 2.5e-4
 ROTATION_SAMPLES = 300
 
