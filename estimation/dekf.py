@@ -300,6 +300,32 @@ class DualEKF:
             s = self._update_force(s, f_normal_meas)
         return self._commit_period(s, *was)
 
+    def period(
+        self,
+        u_normal: float,
+        u_tangential: float,
+        f_normal_load: float,
+        in_contact: bool,
+        x_normal_meas: float | None,
+        x_tangential_meas: float,
+        f_normal_meas: float | None,
+    ) -> bool:
+        """One period with the measurements that arrived: :meth:`predict`, then
+        :meth:`update_position` unless ``x_normal_meas`` is None (the TPDOs did not arrive), then
+        :meth:`update_force` unless ``f_normal_meas`` is None (no fresh sample). The same
+        arithmetic as those three calls, with one health check at the end like :meth:`step` (the
+        loop's hot path): on a divergence the last good estimate is the one before this period.
+        Returns False after divergence."""
+        if not self._healthy:
+            return False
+        was = self._contact, self._load
+        s = self._predict(self._s, u_normal, u_tangential, f_normal_load, in_contact)
+        if x_normal_meas is not None:
+            s = self._update_position(s, x_normal_meas, x_tangential_meas)
+        if f_normal_meas is not None and self._contact:
+            s = self._update_force(s, f_normal_meas)
+        return self._commit_period(s, *was)
+
     def _predict(
         self, s: tuple[float, ...], u_normal: float, u_tangential: float, f_load: float, in_contact: bool
     ) -> tuple[float, ...]:

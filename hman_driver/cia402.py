@@ -8,6 +8,8 @@ Modelled on canopen's ``BaseNode402`` tables (CiA 402-2, section 6.2), kept inde
 from __future__ import annotations
 
 import enum
+import functools
+import operator
 
 
 class DriveState(enum.Enum):
@@ -53,14 +55,24 @@ class Command(enum.IntEnum):
     FAULT_RESET = 0x80
 
 
-def decode_state(statusword: int) -> DriveState:
-    """The 402 state a statusword reports."""
+def _decode_state_bits(statusword: int) -> DriveState:
     for state, (mask, value) in STATUSWORD_MASKS.items():
         if statusword & mask == value:
             return state
     # Reached only by words no conforming drive emits (e.g. 0x0001: ready to switch on without
     # the quick-stop bit); the masks are disjoint, so at most one state matches any word.
     return DriveState.NOT_READY_TO_SWITCH_ON
+
+
+_STATE_BITS = functools.reduce(operator.or_, (mask for mask, _ in STATUSWORD_MASKS.values()))  # 0x6F
+#: The state of every combination of those bits, from the masks (one look-up per statusword:
+#: the supervisor decodes both drives' statuswords every cycle).
+_STATE_BY_BITS: tuple[DriveState, ...] = tuple(_decode_state_bits(w) for w in range(_STATE_BITS + 1))
+
+
+def decode_state(statusword: int) -> DriveState:
+    """The 402 state a statusword reports."""
+    return _STATE_BY_BITS[statusword & _STATE_BITS]
 
 
 def statusword_for(state: DriveState, voltage: bool = True, remote: bool = True) -> int:

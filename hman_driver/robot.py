@@ -34,10 +34,11 @@ from .canids import EMCY, HEARTBEAT, NETFT, SDO_RESPONSE, TPDO, Role, master_rec
 from .cia402 import Command as Cw
 from .cia402 import DriveState, decode_state
 from .codecs.can_error import classify
-from .codecs.netft import REPLY_LENGTH, Wrench, can_id
+from .codecs.netft import REPLY_LENGTH, Wrench, axis_index, can_id
 from .codecs.pdo import PdoCodec
 from .codecs.scaling import increments_to_rad, permille_to_torque, torque_to_permille
 from .config import DriveNodeConfig, HManConfig, load_config, resolve
+from .heartbeat import HeartbeatMonitor
 from .kinematics import HManKinematics
 from .netft import NetFtClient, SensorSetupError
 from .transport import master_receive_ids, open_bus
@@ -145,6 +146,7 @@ class HMan:
         )
         self.network = canopen.Network(self.bus)
         self.drives: list = []
+        self.heartbeat: HeartbeatMonitor | None = None  # setup() starts watching the drives
         self._cyclic = False
         self._shut = False
         self._maybe_enabled = False  # set-up began enabling drives (shutdown must disable them)
@@ -200,6 +202,8 @@ class HMan:
         # (torque_reference rated_current, or rated_torque without rated_torque_nm): set in setup().
         self._rated = [self._configured_rated(n) for n in cfg.drives.nodes]
         self._max_pm = cfg.drives.max_torque_permille
+        fs = cfg.force_sensor
+        self._force_axes = (axis_index(fs.normal_axis), axis_index(fs.tangential_axis))  # f⊥, f∥ in a Wrench
         self._inc = cfg.drives.encoder_increments_per_rev
 
     def _configured_rated(self, node: DriveNodeConfig) -> float:
@@ -213,7 +217,6 @@ class HMan:
         """Configure, start and enable both drives; bias the force sensor; zero the encoders at
         the current (home) pose."""
         from .drive import Cia402Drive  # canopen master side
-        from .heartbeat import HeartbeatMonitor
 
         cfg = self.cfg
         self._start_notifier()
@@ -434,7 +437,7 @@ class HMan:
             def heartbeat(cid: int, data: bytes, now: float) -> None:
                 if len(data) != 1:
                     self._bad_length(cid, len(data), 1, role.what)
-                elif hasattr(self, "heartbeat"):
+                elif self.heartbeat is not None:
                     self.heartbeat.feed(cid, data, now)
 
             return heartbeat
@@ -473,58 +476,60 @@ class HMan:
     def _state(self, drives_fresh: bool, force_fresh: bool, t_last: float) -> RobotState:
         v1, v2 = self._values
         inc = self._inc
-        q1 = increments_to_rad(v1["position_actual"], inc) - self._q_offset[0]
-        q2 = increments_to_rad(v2["position_actual"], inc) - self._q_offset[1]
-        xn, xt = self.kin.forward(q1, q2)
+        off = self._q_offset
+        forward = self.kin.forward
+        q1 = increments_to_rad(v1["position_actual"], inc) - off[0]
+        q2 = increments_to_rad(v2["position_actual"], inc) - off[1]
+        xn, xt = forward(q1, q2)
+        cycle = self.cycle
         if self.has_velocity:
-            vn, vt = self.kin.forward(
+            vn, vt = forward(
                 increments_to_rad(v1["velocity_actual"], inc),
                 increments_to_rad(v2["velocity_actual"], inc),
             )
-        elif self.cycle > 0:
+        elif cycle > 0:
             vn, vt = (xn - self._prev_x[0]) / self.period, (xt - self._prev_x[1]) / self.period
         else:
             vn = vt = 0.0
         self._prev_x = (xn, xt)
         w = self._wrench
         if w is not None:
-            fs = self.cfg.force_sensor
-            fn, ft = w.axis(fs.normal_axis), w.axis(fs.tangential_axis)
-        elif self.cycle:
+            (ni, ns), (ti, ts) = self._force_axes
+            fn, ft = ns * w[ni], ts * w[ti]
+        elif cycle:
             fn, ft = self._last_force
         else:
             fn = ft = 0.0
         self._last_force = (fn, ft)
+        r1, r2 = self._rated
         st = RobotState(
-            cycle=self.cycle,
-            t=self.cycle * self.period,
-            x_normal=xn,
-            x_tangential=xt,
-            v_normal=vn,
-            v_tangential=vt,
-            force_normal=fn,
-            force_tangential=ft,
-            wrench=w,
-            q=(q1, q2),
-            torque=(
-                permille_to_torque(v1["torque_actual"], self._rated[0]),
-                permille_to_torque(v2["torque_actual"], self._rated[1]),
-            ),
-            statusword=(v1["statusword"], v2["statusword"]),
-            drives_fresh=drives_fresh,
-            force_fresh=force_fresh,
-            receive_time=t_last,
-            nmt_state=self._nmt_states(),
-            sensor_fault=self.netft.fault if force_fresh else "",
-        )
-        self.cycle += 1
+            cycle,
+            cycle * self.period,
+            xn,
+            xt,
+            vn,
+            vt,
+            fn,
+            ft,
+            w,
+            (q1, q2),
+            (permille_to_torque(v1["torque_actual"], r1), permille_to_torque(v2["torque_actual"], r2)),
+            (v1["statusword"], v2["statusword"]),
+            drives_fresh,
+            force_fresh,
+            t_last,
+            self._nmt_states(),
+            self.netft.fault if force_fresh else "",
+        )  # positional, in RobotState's field order: keywords cost more at 1 kHz
+        self.cycle = cycle + 1
         return st
 
     def _nmt_states(self) -> tuple[int | None, int | None]:
-        hb = getattr(self, "heartbeat", None)
+        hb = self.heartbeat
         if hb is None:
             return (None, None)
-        return (hb.state_code(self.node_ids[0]), hb.state_code(self.node_ids[1]))
+        code, (n1, n2) = hb.state_code, self.node_ids
+        return (code(n1), code(n2))
 
     def write(self, cmd: Command) -> Command:
         """Send this cycle's RPDOs; returns the command actually applied after the drives'
@@ -565,13 +570,13 @@ class HMan:
             while n < max_frames and (msg := self.bus.recv(timeout=0)) is not None:
                 self._handle(msg, now)
                 n += 1
-        if hasattr(self, "heartbeat"):
+        if self.heartbeat is not None:
             self.heartbeat.resume(time.perf_counter())
         return n
 
     def lost_drives(self, now: float | None = None) -> list[int]:
         """Node ids whose heartbeat is overdue (checked by the loop every cycle)."""
-        if not hasattr(self, "heartbeat"):
+        if self.heartbeat is None:
             return []
         return self.heartbeat.check(time.perf_counter() if now is None else now)
 

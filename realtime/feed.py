@@ -100,14 +100,11 @@ class EstimatorFeed:
     def measure(self, x_n: float, x_t: float, f_n: float, drives_fresh: bool, force_fresh: bool) -> bool:
         """One period's estimator work from this cycle's measurements (positions in m, f⊥ in N,
         held over when not fresh); returns the contact decision f⊥ > ``contact_force_n``."""
-        dekf = self.dekf
         u = self._u[0]
         in_contact = f_n > self._contact_n
-        dekf.predict(u[0], u[1], f_n, in_contact)
-        if drives_fresh:
-            dekf.update_position(x_n - self.origin, x_t)
-        if force_fresh:
-            dekf.update_force(f_n)
+        self.dekf.period(
+            u[0], u[1], f_n, in_contact, x_n - self.origin if drives_fresh else None, x_t, f_n if force_fresh else None
+        )
         return in_contact
 
     def sent(self, u_n: float, u_t: float) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -46,21 +47,25 @@ class TimingSummary:
 
 
 class CycleTimer:
-    """Preallocated per-cycle records: the loop writes three floats, nothing allocates."""
+    """Preallocated per-cycle records: the loop writes three numbers, nothing allocates.
+
+    Stored in ``array.array`` (plain C doubles and bytes): a store there is a fraction of a
+    numpy scalar store's cost, which at 1 kHz, with numpy's code cold between cycles, was a few
+    microseconds per cycle. The summary views them as numpy arrays without copying."""
 
     __slots__ = ("compute", "lateness", "n", "overrun", "period")
 
     def __init__(self, period_s: float, capacity: int) -> None:
         self.period = period_s
-        self.lateness = np.zeros(capacity)
-        self.compute = np.zeros(capacity)
-        self.overrun = np.zeros(capacity, dtype=bool)
+        self.lateness = array("d", bytes(8 * capacity))
+        self.compute = array("d", bytes(8 * capacity))
+        self.overrun = array("b", bytes(capacity))
         self.n = 0
 
     def record(self, lateness: float, compute: float) -> bool:
         """Store one cycle; returns True if it overran (ended after the next deadline)."""
         i = self.n
-        if i >= self.lateness.size:
+        if i >= len(self.lateness):
             self._grow()
         over = lateness + compute > self.period
         self.lateness[i] = lateness
@@ -70,21 +75,20 @@ class CycleTimer:
         return over
 
     def _grow(self) -> None:
-        for name in ("lateness", "compute", "overrun"):
-            old = getattr(self, name)
-            new = np.zeros(old.size * 2, dtype=old.dtype)
-            new[: old.size] = old
-            setattr(self, name, new)
+        for a in (self.lateness, self.compute, self.overrun):
+            a.frombytes(bytes(a.itemsize * len(a)))  # twice the size, zero-filled
 
     def summary(self, skipped: int = 0) -> TimingSummary:
         n = self.n
-        lat, comp = self.lateness[:n], self.compute[:n]
+        lat = np.frombuffer(self.lateness, dtype=np.float64)[:n]
+        comp = np.frombuffer(self.compute, dtype=np.float64)[:n]
+        overrun = np.frombuffer(self.overrun, dtype=np.int8)[:n]
         return TimingSummary(
             rate_hz=1.0 / self.period,
             cycles=n,
             lateness_us=Quantiles.of_us(lat),
             compute_us=Quantiles.of_us(comp),
-            overruns=int(self.overrun[:n].sum()),
+            overruns=int(overrun.sum()),
             late_500us=int((lat > 500e-6).sum()),
             skipped=skipped,
         )

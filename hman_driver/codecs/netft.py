@@ -29,7 +29,6 @@ documents such an ATI CAN protocol.
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -303,10 +302,12 @@ def unit_scales(force_code: int, torque_code: int) -> tuple[float, float]:
 
 
 # -- from gauges to a wrench -------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class Wrench:
+class Wrench(NamedTuple):
     """One force/torque sample in the sensor's frame, SI. ``status`` is the board's status word;
-    ``sample`` counts the samples this host received (the board has no sample counter)."""
+    ``sample`` counts the samples this host received (the board has no sample counter).
+
+    A named tuple (immutable, fields by name): one is built per sample at 1 kHz, and a frozen
+    dataclass's ``__init__`` cost three times as much."""
 
     fx: float
     fy: float
@@ -319,11 +320,19 @@ class Wrench:
 
     def axis(self, name: str) -> float:
         """The force along a signed sensor axis such as ``"+z"`` or ``"-x"``."""
-        value = getattr(self, _AXIS_FIELDS[name[1]])
-        return value if name[0] == "+" else -value
+        index, sign = axis_index(name)
+        return sign * self[index]
 
 
-_AXIS_FIELDS = {"x": "fx", "y": "fy", "z": "fz"}
+_dot, _subtract = np.dot, np.subtract
+
+#: Sensor axis letter → the index of its force in :class:`Wrench`.
+_AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
+def axis_index(name: str) -> tuple[int, float]:
+    """A signed sensor axis such as ``"+z"`` → (its force's index in :class:`Wrench`, ±1.0)."""
+    return _AXIS_INDEX[name[1]], 1.0 if name[0] == "+" else -1.0
 
 
 class Calibration:
@@ -361,5 +370,7 @@ class Calibration:
 
     def wrench(self, sg: tuple[int, ...], bias: np.ndarray, status: int = 0, sample: int = 0) -> Wrench:
         """``C · (sg − bias)`` in N and N·m."""
-        v = (self.si @ np.subtract(sg, bias)).tolist()  # sg converted to float64 by the ufunc
-        return Wrench(v[0], v[1], v[2], v[3], v[4], v[5], status, sample)
+        # sg converted to float64 by the ufunc; np.dot is matmul's product for a 2-D × 1-D
+        # (the same BLAS call, the same floats) with less dispatch
+        fx, fy, fz, tx, ty, tz = _dot(self.si, _subtract(sg, bias)).tolist()
+        return Wrench(fx, fy, fz, tx, ty, tz, status, sample)
