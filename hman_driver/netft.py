@@ -184,9 +184,19 @@ class NetFtClient:
                 "and bit rate?"
             ) from None
 
+    @property
+    def bias(self) -> np.ndarray:
+        """The host-side bias subtracted from every gauge vector (counts)."""
+        return self._bias_array
+
+    @bias.setter
+    def bias(self, gauges: np.ndarray) -> None:
+        self._bias_array = np.asarray(gauges, dtype=float).reshape(6)
+        self._bias = tuple(self._bias_array.tolist())  # what _sample hands to Calibration.wrench
+
     def set_bias(self, gauges: np.ndarray) -> None:
         """The host-side bias: a gauge vector taken at rest (the board has no bias command)."""
-        self.bias = np.asarray(gauges, dtype=float).reshape(6)
+        self.bias = gauges
 
     # ------------------------------------------------------------------ cyclic
     def begin(self) -> None:
@@ -242,4 +252,4 @@ class NetFtClient:
         if cal is None:  # not set up: gauges without a matrix are no wrench
             return None
         s.samples += 1
-        return cal.wrench(sg, self.bias, status, s.samples)
+        return cal.wrench(sg, self._bias, status, s.samples)

@@ -324,8 +324,6 @@ class Wrench(NamedTuple):
         return sign * self[index]
 
 
-_dot, _subtract = np.dot, np.subtract
-
 #: Sensor axis letter → the index of its force in :class:`Wrench`.
 _AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
 
@@ -363,6 +361,7 @@ class Calibration:
         self.force_unit = force_unit
         self.torque_unit = torque_unit
         self.si = m * scale[:, None]
+        self._rows = tuple(tuple(row) for row in self.si.tolist())  # for wrench(): floats, not numpy
 
     @property
     def units(self) -> tuple[str, str]:
@@ -370,7 +369,13 @@ class Calibration:
 
     def wrench(self, sg: tuple[int, ...], bias: np.ndarray, status: int = 0, sample: int = 0) -> Wrench:
         """``C · (sg − bias)`` in N and N·m."""
-        # sg converted to float64 by the ufunc; np.dot is matmul's product for a 2-D × 1-D
-        # (the same BLAS call, the same floats) with less dispatch
-        fx, fy, fz, tx, ty, tz = _dot(self.si, _subtract(sg, bias)).tolist()
+        # Plain Python, each row summed left to right: in the 1 kHz loop, with numpy's code cold
+        # between cycles, the numpy product cost ~10-20 µs a sample (a tenth of a flat-out cycle),
+        # this ~3 µs; and the floats no longer depend on which BLAS kernel the CPU picks (the
+        # same file from the same seed on every machine).
+        b0, b1, b2, b3, b4, b5 = bias.tolist() if isinstance(bias, np.ndarray) else bias
+        d0, d1, d2, d3, d4, d5 = sg[0] - b0, sg[1] - b1, sg[2] - b2, sg[3] - b3, sg[4] - b4, sg[5] - b5
+        fx, fy, fz, tx, ty, tz = [
+            c0 * d0 + c1 * d1 + c2 * d2 + c3 * d3 + c4 * d4 + c5 * d5 for c0, c1, c2, c3, c4, c5 in self._rows
+        ]
         return Wrench(fx, fy, fz, tx, ty, tz, status, sample)
