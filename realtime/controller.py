@@ -11,15 +11,17 @@ along ⊥ no force (free flight) or force mode u⊥ = sat_M(f_cmd − c ẋ̂⊥
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from hman_driver.config.schema import ControllerConfig
 
 from .actions.base import Setpoint
 
 
-@dataclass(frozen=True, slots=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
+    """One cycle's control law, per axis: the saturated command, ι, φ, whether sat_M acted.
+    (A named tuple: one is built every cycle, a frozen dataclass cost three times as much.)"""
+
     u_normal: float
     u_tangential: float
     iota_normal: float

@@ -31,6 +31,28 @@ from .physics import Plant, SurfaceParams
 log = logging.getLogger(__name__)
 
 
+class DataFrame(can.Message):
+    """A standard 11-bit data frame: a ``can.Message`` like ``can.Message(arbitration_id=…,
+    data=…, is_extended_id=False)``, built with a third of its keyword constructor's cost (the
+    force sensor's two replies every cycle)."""
+
+    __slots__ = ()
+
+    def __init__(self, can_id: int, data: bytes) -> None:  # every slot, without can.Message.__init__
+        self.timestamp = 0.0
+        self.arbitration_id = can_id
+        self.is_extended_id = False
+        self.is_remote_frame = False
+        self.is_error_frame = False
+        self.channel = None
+        self.is_fd = False
+        self.is_rx = True
+        self.bitrate_switch = False
+        self.error_state_indicator = False
+        self.data = bytearray(data)
+        self.dlc = len(data)
+
+
 @dataclass
 class EmulatorStats:
     frames_rx: int = 0
@@ -116,7 +138,7 @@ class Emulator:
 
     # ------------------------------------------------------------------ bus side
     def _send(self, can_id: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        self.bus.send(DataFrame(can_id, data))
         self.stats.frames_tx += 1
 
     def handle(self, msg: can.Message) -> None:

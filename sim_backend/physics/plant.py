@@ -354,6 +354,7 @@ class Plant:
         ft = 0.0
         den_kv = 1.0 + h * (d + b) / mn  # the implicit denominators below, for c = d and for c = 0
         den_free = 1.0 + h * b / mn
+        stick_band = v_stick > 0.0  # v = 0 is inside the band (coulomb_substep's stick test applies)
         i = 0
         while i < n:
             i += 1
@@ -429,7 +430,13 @@ class Plant:
                 vn_new = (vn + h * fdn / mn) / den_free
             xn += h * vn_new
             vn = vn_new
-            vt, ft = coulomb_substep(vt, fdt, mu * fn, mt, h, b, v_stick)
+            fc = mu * fn
+            if vt == 0.0 and stick_band and fc != 0.0 and -fc <= (f_hold := fdt + mt * vt / h) <= fc:
+                # Stuck and staying stuck (most sub-steps of an indentation): coulomb_substep's
+                # stick test with the same expressions, without the call; v stays 0.
+                ft = f_hold
+            else:
+                vt, ft = coulomb_substep(vt, fdt, fc, mt, h, b, v_stick)
             xt += h * vt
         delta = xn - x0
         if contact and delta <= 0.0:
