@@ -34,16 +34,17 @@ class HManKinematics:
         # Per-motor sign between the drive's reported direction and the model's q.
         self.signs = tuple(float(n.motor_sign) for n in drives.nodes) if drives else (1.0, 1.0)
 
-    # carriage (px, py) ↔ finger (⊥, ∥)
+    # carriage (px, py) ↔ finger (⊥, ∥); the config puts ⊥ and ∥ on different carriage axes
+    # (KinematicsConfig), so one is x and the other y: a branch, no temporary list (1 kHz, 6 calls)
     def _to_finger(self, px: float, py: float) -> tuple[float, float]:
-        c = (px, py)
-        return self._n_sign * c[self._n_idx], self._t_sign * c[self._t_idx]
+        if self._n_idx == 0:
+            return self._n_sign * px, self._t_sign * py
+        return self._n_sign * py, self._t_sign * px
 
     def _to_carriage(self, normal: float, tangential: float) -> tuple[float, float]:
-        c = [0.0, 0.0]
-        c[self._n_idx] = self._n_sign * normal
-        c[self._t_idx] = self._t_sign * tangential
-        return c[0], c[1]
+        if self._n_idx == 0:
+            return self._n_sign * normal, self._t_sign * tangential
+        return self._t_sign * tangential, self._n_sign * normal
 
     def forward(self, q1: float, q2: float) -> tuple[float, float]:
         """Motor angles (rad, as the drives report them) → finger position (x⊥, x∥) in m.

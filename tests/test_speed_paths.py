@@ -60,3 +60,20 @@ def test_dekf_period_catches_a_divergence_in_an_update() -> None:
     assert f.xi + f.theta == before and f.steps == 50
     assert not f.period(0.0, 0.0, 1.0, True, 0.0, 0.0, 1.0)
     assert f.steps == 50
+
+
+def test_kinematics_with_the_normal_along_the_carriage_y_axis() -> None:
+    """⊥ = −y, ∥ = +x (the branch the default config does not take), by hand from p = J q,
+    J = (r/2)[[1, 1], [1, −1]]: q = (1, −1) rad moves the carriage r along +y, q = (1, 1)
+    r along +x; a force along ⊥ = −y needs τ = Jᵀ (0, −1) = (r/2)(−1, 1)."""
+    from hman_driver.config.schema import DriveNodeConfig, DrivesConfig, KinematicsConfig
+    from hman_driver.kinematics import HManKinematics
+
+    r = 0.02
+    drives = DrivesConfig(nodes=(DriveNodeConfig("a", 1, 1), DriveNodeConfig("b", 2, 1)))
+    kin = HManKinematics(KinematicsConfig(r, "-y", "+x"), drives)
+    assert kin.forward(1.0, -1.0) == (-r, 0.0)
+    assert kin.forward(1.0, 1.0) == (0.0, r)
+    assert kin.inverse(-r, 0.0) == (1.0, -1.0)
+    assert kin.forces_to_torques(1.0, 0.0) == (-r / 2, r / 2)
+    assert kin.torques_to_forces(-r / 2, r / 2) == (1.0, 0.0)

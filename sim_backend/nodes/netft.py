@@ -175,12 +175,11 @@ class EmulatedNetFt:
             i = 0
         self._noise_at = i + 1
         lim = GAUGE_LIMIT  # clipped as the board shows saturation
-        out = []
         rows = zip(noise[i], self._normal_list, self._tangential_list, self._offset_list, strict=True)
-        for g_noise, g_n, g_t, off in rows:
-            v = round(g_noise + (f_normal * g_n + f_tangential * g_t + off))
-            out.append(lim if v > lim else -lim if v < -lim else v)
-        return out
+        return [
+            lim if v > lim else -lim if v < -lim else v
+            for v in [round(g_noise + (f_normal * g_n + f_tangential * g_t + off)) for g_noise, g_n, g_t, off in rows]
+        ]
 
     def _noise_block(self) -> list[list[float]]:
         """The next :data:`NOISE_BLOCK` samples' gauge noise G·diag(σ)·z, one row per sample.

@@ -370,7 +370,11 @@ class PdoEngine:
     def _apply(self, ch: PdoChannel, data: bytes | bytearray) -> None:
         values = ch.struct.unpack(data)
         if ch.plain:
-            self.values.update(zip(ch.keys, values, strict=True))
+            keys = ch.keys
+            if len(keys) == 1:  # e.g. the target torque RPDO, every cycle: no zip, no update
+                self.values[keys[0]] = values[0]
+            else:
+                self.values.update(zip(keys, values, strict=True))
             return
         setters, v = self._setters, self.values
         for key, value in zip(ch.keys, values, strict=True):
