@@ -29,7 +29,6 @@ documents such an ATI CAN protocol.
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -303,10 +302,12 @@ def unit_scales(force_code: int, torque_code: int) -> tuple[float, float]:
 
 
 # -- from gauges to a wrench -------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class Wrench:
+class Wrench(NamedTuple):
     """One force/torque sample in the sensor's frame, SI. ``status`` is the board's status word;
-    ``sample`` counts the samples this host received (the board has no sample counter)."""
+    ``sample`` counts the samples this host received (the board has no sample counter).
+
+    A named tuple (immutable, fields by name): one is built per sample at 1 kHz, and a frozen
+    dataclass's ``__init__`` cost three times as much."""
 
     fx: float
     fy: float
@@ -319,11 +320,17 @@ class Wrench:
 
     def axis(self, name: str) -> float:
         """The force along a signed sensor axis such as ``"+z"`` or ``"-x"``."""
-        value = getattr(self, _AXIS_FIELDS[name[1]])
-        return value if name[0] == "+" else -value
+        index, sign = axis_index(name)
+        return sign * self[index]
 
 
-_AXIS_FIELDS = {"x": "fx", "y": "fy", "z": "fz"}
+#: Sensor axis letter → the index of its force in :class:`Wrench`.
+_AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
+def axis_index(name: str) -> tuple[int, float]:
+    """A signed sensor axis such as ``"+z"`` → (its force's index in :class:`Wrench`, ±1.0)."""
+    return _AXIS_INDEX[name[1]], 1.0 if name[0] == "+" else -1.0
 
 
 class Calibration:
@@ -363,6 +370,7 @@ class Calibration:
             rot = np.eye(6)
             rot[:3, :3] = rot[3:, 3:] = frame
             self.si = rot @ self.sensor_si
+        self._rows = tuple(tuple(row) for row in self.si.tolist())  # for wrench(): floats, not numpy
 
     @property
     def units(self) -> tuple[str, str]:
@@ -370,5 +378,13 @@ class Calibration:
 
     def wrench(self, sg: tuple[int, ...], bias: np.ndarray, status: int = 0, sample: int = 0) -> Wrench:
         """``C · (sg − bias)`` in N and N·m."""
-        v = (self.si @ np.subtract(sg, bias)).tolist()  # sg converted to float64 by the ufunc
-        return Wrench(v[0], v[1], v[2], v[3], v[4], v[5], status, sample)
+        # Plain Python, each row summed left to right: in the 1 kHz loop, with numpy's code cold
+        # between cycles, the numpy product cost ~10-20 µs a sample (a tenth of a flat-out cycle),
+        # this ~3 µs; and the floats no longer depend on which BLAS kernel the CPU picks (the
+        # same file from the same seed on every machine).
+        b0, b1, b2, b3, b4, b5 = bias.tolist() if isinstance(bias, np.ndarray) else bias
+        d0, d1, d2, d3, d4, d5 = sg[0] - b0, sg[1] - b1, sg[2] - b2, sg[3] - b3, sg[4] - b4, sg[5] - b5
+        fx, fy, fz, tx, ty, tz = [
+            c0 * d0 + c1 * d1 + c2 * d2 + c3 * d3 + c4 * d4 + c5 * d5 for c0, c1, c2, c3, c4, c5 in self._rows
+        ]
+        return Wrench(fx, fy, fz, tx, ty, tz, status, sample)
