@@ -17,6 +17,9 @@ class DryRunHMan(HMan):
     """:class:`HMan` that never enables its drives and sends zero torque."""
 
     torque_enabled = False
+    #: node ids found not answering (the preflight): the shutdown's SDO check skips them, each
+    #: request would only wait out the SDO timeout
+    unreachable: frozenset[int] = frozenset()
 
     def setup(self, enable: bool = False, bias: bool = True, zero: bool = True) -> None:
         """As :meth:`HMan.setup`, without the enable walk (``enable=True`` is refused)."""
@@ -27,3 +30,6 @@ class DryRunHMan(HMan):
     def write(self, cmd: Command) -> Command:
         """Send zero torque; the applied command (what the estimator is fed) is zero."""
         return super().write(_ZERO)
+
+    def _alive_drives(self) -> list[int]:
+        return [d for d in super()._alive_drives() if self.node_ids[d] not in self.unreachable]

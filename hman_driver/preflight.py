@@ -17,11 +17,13 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import can
+
 from .codecs.netft import critical_conditions, status_conditions
 from .codecs.pdo import PdoCodec, decode_mapping_entry
 from .config import resolve
 from .drive import PDO_INVALID, TRANSMISSION_EVENT, TRANSMISSION_SYNC, Cia402Drive
-from .drive_errors import DriveError
+from .drive_errors import DriveConfigError, DriveError
 from .heartbeat import nmt_state_name
 
 #: CiA 402 0x6502 supported drive modes: bit 9 = cyclic synchronous torque
@@ -149,6 +151,10 @@ def check_drive(drive: Cia402Drive, wait_s: float, pf: Preflight) -> dict[str, A
     out: dict[str, Any] = {"name": drive.name, "node_id": n}
     try:
         device_type = drive.read(0x1000)
+    except can.CanError as exc:  # our own send refused: the bus, not the node
+        out.update(answering=None)
+        send_failed(exc, pf)
+        return out
     except DriveError:
         hb = drive.heartbeat_state(0.0)  # heard while the SDO timed out?
         out.update(
@@ -187,8 +193,24 @@ def check_drive(drive: Cia402Drive, wait_s: float, pf: Preflight) -> dict[str, A
         return out
     try:
         drive.configure()
+    except can.CanError as exc:
+        send_failed(exc, pf)
+        return out
+    except DriveConfigError as exc:  # the EDS lacks what the stack needs: found before any SDO write
+        pf.add(
+            f"node {n}: set-up refused: {exc}",
+            "give the node the EDS of the drive on the bus (drives.eds_file or its node's eds_file), or a "
+            "drive that has the object (docs/architecture.md, 'Drives from their own EDS')",
+            n,
+        )
+        return out
     except DriveError as exc:
-        pf.add(f"node {n}: set-up refused: {exc}", "see docs/deploy.md, 'What hman check reports'", n)
+        pf.add(
+            f"node {n}: set-up refused: {exc}",
+            "the drive refused a configuration write (the SDO abort code is in the message): check its "
+            "firmware and that no other master or stored configuration holds it",
+            n,
+        )
         return out
     out["skipped"] = [str(s) for s in drive.skipped]
     out["pdos"] = read_back_pdos(drive, pf)
@@ -267,8 +289,13 @@ def check_drives_and_sensor(robot: Any, wait_s: float | None = None) -> Prefligh
         )
         robot.drives.append(drive)
         pf.nodes[str(node.node_id)] = check_drive(drive, wait, pf)
+    robot.unreachable = frozenset(int(n) for n, d in pf.nodes.items() if not d["answering"])
     robot.begin_cyclic()
-    pf.sensor = check_sensor(robot, pf)
+    try:
+        pf.sensor = check_sensor(robot, pf)
+    except can.CanError as exc:
+        pf.sensor = {"name": robot.netft.name()}
+        send_failed(exc, pf)
     s = robot.stats
     pf.bus = {
         "bitrate_bit_per_s": cfg.can.bitrate_bit_per_s,
@@ -276,6 +303,7 @@ def check_drives_and_sensor(robot: Any, wait_s: float | None = None) -> Prefligh
         "max_load": cfg.loop.max_bus_load,
         "frames_rx": s.frames_rx,
         "unknown_ids": s.unknown_id,
+        "can_errors": list(robot.can_errors),
     }
     if s.unknown_id:
         pf.add(
@@ -283,4 +311,34 @@ def check_drives_and_sensor(robot: Any, wait_s: float | None = None) -> Prefligh
             "another device or master is on the bus: find it with candump; a node id may be set wrong",
             "bus",
         )
+    check_error_frames(robot.can_errors, pf)
     return pf
+
+
+def send_failed(exc: can.CanError, pf: Preflight) -> None:
+    """A send the CAN controller refused (bus-off, ENOBUFS): a bus problem, never a traceback."""
+    what = f"bus: a send failed: {exc}"
+    if any(p.what == what for p in pf.problems):
+        return
+    pf.add(
+        what,
+        "the controller is bus-off or its transmit queue is full: check wiring, termination and the "
+        "nodes' bit rate, restart-ms and txqueuelen (docs/deploy.md, section 1)",
+        "bus",
+    )
+
+
+def check_error_frames(kinds: list[str], pf: Preflight) -> None:
+    """The CAN error frames the master received (``codecs.can_error.classify``), one problem per kind."""
+    for kind in dict.fromkeys(kinds):  # each kind once, in the order first seen
+        n = f"{kinds.count(kind)} error frame(s)"
+        what = {
+            "bus-off": f"bus: the CAN controller went bus-off ({n})",
+            "error-passive": f"bus: the CAN controller is error-passive ({n})",
+        }.get(kind, f"bus: {n} ({kind})")
+        pf.add(
+            what,
+            "error counters are rising: check termination (120 Ω at both ends), wiring and that every "
+            "node runs at can.bitrate_bit_per_s; watch candump -e",
+            "bus",
+        )

@@ -49,6 +49,9 @@ class FaultKind:
     args: tuple[Arg, ...] = ()
     #: what the supervisor is expected to say (the condition name), for the fault matrix
     condition: str = ""
+    #: a fault found before any trial (``hman check`` plays it from its first frame); not in the
+    #: fault matrix, refused by ``hman run`` and ``hman sim``
+    preflight_only: bool = False
 
 
 def _prob(text: str) -> float:
@@ -111,6 +114,13 @@ KINDS: dict[str, FaultKind] = {
             "sensor_fault",
         ),
         FaultKind("drive-heartbeat", "a drive stops its heartbeat", (NODE,), "heartbeat_lost"),
+        # A node that is not there: the emulated drive neither answers nor hears anything. Preflight
+        # only: a drive cut off mid-trial keeps its last torque in the emulator (its own heartbeat
+        # watch is silenced too), where a real one would quick-stop (drive-heartbeat, master-hang).
+        FaultKind(
+            "node-missing", "a drive that is not there: no SDO reply, heartbeat or PDO", (NODE,),
+            preflight_only=True,
+        ),
         FaultKind("leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "nmt_state"),
         FaultKind(
             "drive-fault",
@@ -256,6 +266,17 @@ class FaultInjector:
         """The trial starts now: ``@T`` counts from the next SYNC."""
         self.cycles = 0
 
+    def start_now(self) -> None:
+        """Arm, and act at once on every fault due at 0 s, before any SYNC: ``hman check``'s
+        preflight sends SYNCs only for the sensor's sample, and a missing node or a status bit
+        must be there from its first SDO on."""
+        self.arm()
+        for f in self.faults:
+            if not f.active and f.at_s <= 0.0:
+                f.active, f.cycle = True, 0
+                self._activate(f)
+                self.log.append((0, f.spec or f.name))
+
     def on_sync(self) -> None:
         """Called by the emulator at each SYNC, before the plant steps and the nodes publish."""
         if self.cycles < 0:
@@ -302,6 +323,8 @@ class FaultInjector:
             emu.netft.raise_status(a["bit"])
         elif name == "drive-heartbeat":
             self._node(f)._set_heartbeat_ms(0)
+        elif name == "node-missing":
+            self._node(f).silent = True
         elif name == "leave-operational":
             self._node(f).leave_operational()
         elif name == "drive-fault":

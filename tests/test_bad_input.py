@@ -207,7 +207,7 @@ def cli_cases(tmp: Path) -> list[tuple[list[str], str]]:
         (["check", "--config", str(tmp / "missing.yaml")], "missing.yaml"),
         (["check", "--config", str(slow)], "can.bitrate_bit_per_s"),
         (["check", "--config", str(no_eds / "hman.yaml")], "drives.eds_file"),
-        (["check", "--config", str(short_eds / "hman.yaml")], "0x6077"),
+        (["check", "--enable", "--config", str(short_eds / "hman.yaml")], "0x6077"),  # the preflight: a problem
         (["campaign", "--out", str(tmp / "c"), "--trials", "0"], "--trials"),
         (["campaign", "--out", str(tmp / "c"), "--seed", "-1"], "--seed"),
         (["campaign", "--out", str(tmp / "c"), "--objects", "foo"], "--objects"),
@@ -308,7 +308,7 @@ def test_ctrl_c_during_set_up_is_one_line_and_130(
 
     monkeypatch.setattr(HMan, "setup", interrupted)
     with caplog.at_level(logging.INFO, logger="hman"):
-        assert main(["-v", "check"]) == 130
+        assert main(["-v", "check", "--enable"]) == 130
     err = capsys.readouterr().err
     assert err.strip().splitlines()[-1] == "hman check: interrupted" and "Traceback" not in err
     assert any("drives shut down" in r.getMessage() for r in caplog.records)
@@ -324,7 +324,7 @@ def test_a_drive_refusing_set_up_is_one_line(
         raise DriveFaultError("node 1: FAULT (statusword 0x0008) while enabling", 1, 0x2310)
 
     monkeypatch.setattr(HMan, "setup", fault)
-    assert main(["check"]) == 1
+    assert main(["check", "--enable"]) == 1
     err = capsys.readouterr().err
     assert err.strip() == "hman check: node 1: FAULT (statusword 0x0008) while enabling"
 

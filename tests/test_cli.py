@@ -1,5 +1,5 @@
 """The ``hman`` command line: each command is found (modules imported only for the command that
-runs), bad input exits with a message naming it, and ``hman check`` on the built-in emulator
+runs), bad input exits with a message naming it, and ``hman check --enable`` on the built-in emulator
 brings both drives up and reports what it configured."""
 
 from __future__ import annotations
@@ -62,10 +62,12 @@ def test_unknown_command_exits_2_naming_the_choices(capsys: pytest.CaptureFixtur
     assert "nonsense" in err and "run" in err and "campaign" in err
 
 
-def test_check_on_the_built_in_emulator(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["check", "--cycles", "50"]) == 0
+def test_check_enable_on_the_built_in_emulator(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", "--enable", "--cycles", "50"]) == 0
     out = capsys.readouterr().out
-    assert out.count("OPERATION ENABLED") == 2
+    head, table = out.split("\n", 1)
+    assert "this ENABLES both drives" in head
+    assert table.count("OPERATION ENABLED") == 2
     assert "cycles: 50/50 complete" in out and "unknown ids 0, bad lengths 0" in out
     assert "heartbeat: all drives alive" in out
     assert "master heartbeat: 0x77F every 20 ms; the drives quick stop after 100 ms without it" in out

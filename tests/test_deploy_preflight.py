@@ -1,5 +1,6 @@
-"""``hman check --json``: the preflight on the emulator (healthy, and each failure it must name)
-and the host/interface checks on facts written from the kernel's and iproute2's formats.
+"""``hman check [--json]``: the preflight on the emulator (healthy, each failure it must name, played
+by ``--fault``, and no enable or torque on the bus) and the host/interface checks on facts
+written from the kernel's and iproute2's formats.
 
 Expected mapping entries are written from CiA 402 (0x6064 position actual value INTEGER32,
 0x6077 torque actual value INTEGER16, 0x6071 target torque INTEGER16, 0x6040 controlword and
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import json
 import resource
+import shutil
 from pathlib import Path
 
 import pytest
@@ -20,6 +22,13 @@ from hman_driver.preflight import Preflight, check_drives_and_sensor
 from realtime.cli import main
 from realtime.host import HostView, check_can_interface, check_host, parse_cpu_list, preemption
 from sim_backend import inline_emulator
+from tests import test_deploy_dry_run as dry_run
+from tests.test_bad_input import without_object
+from tests.test_deploy_dry_run import ENABLE_OPERATION_BIT, SDO_RX, controlwords, torques
+
+bus_frames = dry_run.bus_frames  # the fixture capturing what the master sends on the inline bus
+
+SWITCH_ON_BIT = 0x0001  # CiA 402 controlword bit 0
 
 EPOS4 = Path(__file__).parent / "fixtures" / "eds" / "maxon_epos4_50-5.eds"
 
@@ -60,12 +69,39 @@ def test_a_healthy_emulated_robot_is_ready(capsys: pytest.CaptureFixture[str]) -
     assert out["bus"]["load_worst_case"] == pytest.approx(0.7648, abs=1e-4)  # docs/bus-budget.md: 76.5 %
 
 
-def test_a_missing_node_is_named() -> None:
-    pf = preflight(before=lambda emu: emu.silence_drive(2))
-    assert not pf.ready
-    assert [p.node for p in pf.problems] == [2]
-    assert "node 2 (motor2) does not answer" in pf.problems[0].what
-    assert pf.nodes["2"]["answering"] is False and pf.nodes["1"]["answering"] is True
+def check_json(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, dict]:  # type: ignore[type-arg]
+    """``hman check --json ARGV`` on the built-in emulator: exit code and the JSON it printed."""
+    rc = main(["check", "--json", *argv])
+    return rc, json.loads(capsys.readouterr().out)
+
+
+def test_plain_check_enables_nothing_and_sends_no_torque(
+    bus_frames: list[tuple[int, bytes]], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """CiA 402 controlword bit 0 is "switch on" and bit 3 "enable operation" (shutdown 0x06,
+    switch on 0x07, enable operation 0x0F): neither is sent, and every target torque is 0."""
+    assert main(["check"]) == 0
+    out = capsys.readouterr().out
+    assert "nothing is enabled, no torque is sent" in out.splitlines()[0]
+    assert out.rstrip().endswith("hman check: ready")
+    assert [cw for cw in controlwords(bus_frames) if cw & (SWITCH_ON_BIT | ENABLE_OPERATION_BIT)] == []
+    assert set(torques(bus_frames)) <= {b"\x00\x00"}
+    assert any(cid in SDO_RX for cid, _ in bus_frames)  # it did talk to the drives (SDO)
+
+
+def test_check_enable_does_enable(bus_frames: list[tuple[int, bytes]], capsys: pytest.CaptureFixture[str]) -> None:
+    """The detector above can fail: ``--enable`` sends the enable-operation controlword 0x000F."""
+    assert main(["check", "--enable", "--cycles", "5"]) == 0
+    assert "this ENABLES both drives" in capsys.readouterr().out
+    assert 0x000F in controlwords(bus_frames)
+
+
+def test_a_missing_node_is_named(capsys: pytest.CaptureFixture[str]) -> None:
+    rc, out = check_json(capsys, "--fault", "node-missing:node=2")
+    assert rc == 1 and out["ready"] is False
+    assert [p["node"] for p in out["problems"]] == [2]
+    assert "node 2 (motor2) does not answer" in out["problems"][0]["what"]
+    assert out["nodes"]["2"]["answering"] is False and out["nodes"]["1"]["answering"] is True
 
 
 def test_a_wrong_pdo_mapping_is_named() -> None:
@@ -90,11 +126,65 @@ def test_a_wrong_pdo_mapping_is_named() -> None:
     )
 
 
-def test_a_sensor_status_bit_is_named() -> None:
-    pf = preflight(before=lambda emu: emu.raise_sensor_status(6))
-    assert [p.node for p in pf.problems] == ["sensor"]
-    assert pf.problems[0].what.startswith("force sensor: status bit 6 bad_active_calibration (critical")
-    assert pf.sensor["status"] == "0x8040"  # bit 6 and bit 15 "any error" (ATI manual status word)
+def test_an_eds_without_a_needed_object_is_a_problem_of_each_node(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """0x6077 (torque actual value) is mapped in TPDO 1 of config/hman.yaml: an EDS without it
+    cannot be configured; the preflight names it per node instead of stopping at the first."""
+    shutil.copy(config_dir() / "hman.yaml", tmp_path)
+    (tmp_path / "drive.eds").write_text(without_object((config_dir() / "drive.eds").read_text(), "6077"))
+    rc, out = check_json(capsys, "--config", str(tmp_path / "hman.yaml"))
+    assert rc == 1
+    assert [p["node"] for p in out["problems"]] == [1, 2]
+    assert all("0x6077:00 is not in the EDS" in p["what"] for p in out["problems"])
+
+
+def test_a_sensor_status_bit_is_named(capsys: pytest.CaptureFixture[str]) -> None:
+    rc, out = check_json(capsys, "--fault", "sensor-status:bit=6")
+    assert rc == 1
+    assert [p["node"] for p in out["problems"]] == ["sensor"]
+    assert out["problems"][0]["what"].startswith("force sensor: status bit 6 bad_active_calibration (critical")
+    assert out["sensor"]["status"] == "0x8040"  # bit 6 and bit 15 "any error" (ATI manual status word)
+
+
+@pytest.mark.parametrize(
+    ("fault", "expected"),
+    [
+        ("error-frame", "bus: the CAN controller is error-passive (1 error frame(s))"),
+        ("bus-off", "bus: a send failed: bus-off"),
+    ],
+)
+def test_bus_error_passive_and_bus_off_are_named(
+    fault: str, expected: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc, out = check_json(capsys, "--fault", fault)
+    assert rc == 1
+    assert [p["node"] for p in out["problems"]] == ["bus"]
+    assert out["problems"][0]["what"].startswith(expected), out["problems"]
+
+
+def test_each_problem_is_printed_with_its_fix(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["check", "--fault", "sensor-status:bit=6"]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith("problem: force sensor: status bit 6"))
+    assert lines[i + 1].startswith("  fix: see the ATI manual's status word table")
+    assert lines[-1] == "hman check: NOT READY (1 problem(s))"
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["check", "--cycles", "5"], "--cycles: the zero-torque cycles of --enable"),
+        (["check", "--enable", "--json"], "--enable is the bring-up test"),
+        (["run", "--fault", "node-missing", "--no-record"], "a preflight fault, played by `hman check` only"),
+    ],
+)
+def test_options_that_do_not_go_together_are_refused(
+    argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and expected in err, err
 
 
 def test_a_drive_of_another_vendor_than_its_eds_is_named_and_not_configured() -> None:

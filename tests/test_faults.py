@@ -66,7 +66,7 @@ def test_the_cli_refuses_a_bad_fault_without_a_traceback() -> None:
 
 def test_the_matrix_covers_every_kind() -> None:
     kinds = {s.partition(":")[0] for s in fault_matrix.MATRIX_FAULTS}
-    assert kinds == set(KINDS)
+    assert kinds == {k for k, v in KINDS.items() if not v.preflight_only}  # those: test_deploy_preflight
 
 
 #: the kinds the supervisor cannot see yet (none)

@@ -1,5 +1,5 @@
 """The whole stack against the emulator playing each vendor's drive from its own EDS (issue 9):
-``hman check`` brings both drives up and reports what it skipped, and a tap trial runs through
+``hman check --enable`` brings both drives up and reports what it skipped, and a tap trial runs through
 the stack to a recorded restitution near the emulated object's truth.
 
 The EDS files are the published ones (tests/fixtures/eds/README.md has their provenance) and
@@ -66,7 +66,7 @@ def vendor_config(tmp_path: Path, name: str) -> Path:
 
 @pytest.mark.parametrize("name", sorted(DRIVES))
 def test_check_brings_up_the_drive_its_eds_describes(name: str, tmp_path: Path, capsys) -> None:
-    assert main(["check", "--config", str(vendor_config(tmp_path, name))]) == 0
+    assert main(["check", "--enable", "--config", str(vendor_config(tmp_path, name))]) == 0
     out = capsys.readouterr().out
     motor1 = out[out.index("motor1 (node 1): device type") :].split("motor2 (node 2)")[0]
     for line in DRIVES[name][2]:

@@ -130,13 +130,23 @@ def add_fault_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def check_faults(args: argparse.Namespace) -> None:
-    """``--fault`` acts on the emulator: refuse it on a real bus, before anything runs."""
+def check_faults(args: argparse.Namespace, preflight: bool = False) -> None:
+    """``--fault`` acts on the emulator: refuse it on a real bus, before anything runs; a
+    preflight-only kind (a node missing) only for ``hman check`` (``preflight``)."""
     if getattr(args, "fault", None) and is_real_bus(args):
         raise UsageError(
             f"--fault is injected by the emulator; on {args.interface} {args.channel} there is none "
             "(run without --interface, or inject in `hman sim`)"
         )
+    if not preflight:
+        refuse_preflight_faults(args)
+
+
+def refuse_preflight_faults(args: argparse.Namespace) -> None:
+    """A preflight-only ``--fault`` kind is for ``hman check``: refused by ``run`` and ``sim``."""
+    for f in getattr(args, "fault", None) or ():
+        if f.kind.preflight_only:
+            raise UsageError(f"--fault {f.spec or f.name}: a preflight fault, played by `hman check` only")
 
 
 def add_duration_args(p: argparse.ArgumentParser) -> None:

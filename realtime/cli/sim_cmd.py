@@ -76,6 +76,9 @@ def direct_send(bus: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .run_cmd import refuse_preflight_faults
+
+    refuse_preflight_faults(args)  # before the bus is opened
     from hman_driver.transport import open_bus
     from sim_backend import Emulator
 
