@@ -116,6 +116,8 @@ actions:
                 # force mode: ω = 8·√(κ_probe/2000) rad/s up to 80 (steel ~78): d·ẋ above the noise
                 force_frequency_kappa_n_per_m: 2000.0, max_force_angular_frequency_rad_per_s: 80.0}
   sliding: {speed_m_per_s: 0.04, normal_force_n: 4.0, duration_s: 2.0}   # normal axis in force mode
+  # after a trial (hman run --home, hman session): off the object, back to x⊥ = x∥ = 0
+  home: {speed_m_per_s: 0.05, tolerance_m: 0.001, settle_s: 0.2}   # peak speed of each move
 
 safety:
   max_normal_force_n: 30.0

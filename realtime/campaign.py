@@ -77,6 +77,8 @@ class TrialOutcome:
     robot_s: float = 0.0
     estimates: dict[str, float] = field(default_factory=dict)
     recording: str = ""  # the recorder's one-line report
+    #: the last recorded cycle's x⊥, x∥ (m, from home) and f⊥ (N): where the trial left the finger
+    end_pose: dict[str, float] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:

@@ -1,8 +1,9 @@
 """A recording session on the robot (``hman session``): the operator mounts each object in turn,
 its trials are recorded in the layout of ``hman campaign`` (``OUT/<object>/<object>-tNN.mcap``,
-:func:`realtime.campaign.trial_path`, so ``hman recognise`` reads either), and a manifest
-``OUT/session.json`` says who recorded what, when, with which config, how each trial ended and
-the operator's notes. A session run again on the same folder resumes: trials whose file closed
+:func:`realtime.campaign.trial_path`, so ``hman recognise`` reads either), each ending with the
+way back to the home pose (``hman run --home``), and a manifest ``OUT/session.json`` says who
+recorded what, when, with which config, how each trial ended, where it left the finger and the
+operator's notes. A session run again on the same folder resumes: trials whose file closed
 as completed are not recorded again.
 """
 
@@ -17,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 MANIFEST = "session.json"
-MANIFEST_VERSION = 1
+MANIFEST_VERSION = 2  # 2: each entry's home, the manifest's pause_s
 
 
 def utc_now() -> str:
@@ -33,6 +34,9 @@ class TrialEntry:
     reason: str = ""
     time: str = ""
     note: str = ""
+    #: where the trial left the finger: reached (the home action completed), x_normal_m,
+    #: x_tangential_m (from home), force_normal_n of the last recorded cycle
+    home: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -44,6 +48,7 @@ class Manifest:
     target: str
     objects: list[str]
     trials: int
+    pause_s: float = 0.0  # between two trials, the finger at home
     host: str = field(default_factory=platform.node)
     runs: list[dict[str, str]] = field(default_factory=list)  # each start/resume: time, command
     entries: list[TrialEntry] = field(default_factory=list)

@@ -135,6 +135,9 @@ BOUNDS: dict[str, Bound] = {
     "actions.sliding.speed_m_per_s": positive("m/s"),
     "actions.sliding.normal_force_n": positive("N"),
     "actions.sliding.duration_s": positive("seconds"),
+    "actions.home.speed_m_per_s": positive("m/s"),
+    "actions.home.tolerance_m": positive("metres"),
+    "actions.home.settle_s": positive("seconds"),
     "safety.max_normal_force_n": positive("N"),
     "safety.max_speed_m_per_s": positive("m/s"),
     "safety.max_missed_cycles": within(1, 1_000_000, "cycles"),
@@ -201,6 +204,13 @@ def check_config(cfg: HManConfig) -> None:
     if ind.min_force_n >= ind.max_force_n:
         raise BoundError(
             "actions.indentation.min_force_n", ind.min_force_n, f"below max_force_n = {ind.max_force_n:g} N"
+        )
+    home = cfg.actions.home
+    if home.speed_m_per_s >= cfg.safety.max_speed_m_per_s:  # the way home would stop the trial
+        raise BoundError(
+            "actions.home.speed_m_per_s",
+            home.speed_m_per_s,
+            f"below safety.max_speed_m_per_s = {cfg.safety.max_speed_m_per_s:g} m/s",
         )
     _check_pdos(cfg)
 

@@ -376,11 +376,21 @@ class SlidingConfig:
 
 
 @dataclass(frozen=True)
+class HomeConfig:
+    """Back to the home pose after a trial (``hman run --home``, ``hman session``)."""
+
+    speed_m_per_s: float = 0.05  # peak speed of each move (below safety.max_speed_m_per_s)
+    tolerance_m: float = 0.001  # |x⊥|, |x∥| within this of home ...
+    settle_s: float = 0.2  # ... for this long: home reached
+
+
+@dataclass(frozen=True)
 class ActionsConfig:
     surface_search: SurfaceSearchConfig = field(default_factory=SurfaceSearchConfig)
     tap: TapConfig = field(default_factory=TapConfig)
     indentation: IndentationConfig = field(default_factory=IndentationConfig)
     sliding: SlidingConfig = field(default_factory=SlidingConfig)
+    home: HomeConfig = field(default_factory=HomeConfig)
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ from hman_driver.config.schema import HManConfig
 
 from .base import Action, ActionError, Context, Setpoint, min_jerk
 from .hold import Hold
+from .home import Home
 from .indentation import Indentation, indentation_reference
 from .search import SurfaceSearch
 from .sliding import Sliding
@@ -32,6 +33,7 @@ __all__ = [
     "ActionError",
     "Context",
     "Hold",
+    "Home",
     "Indentation",
     "Setpoint",
     "Sliding",

@@ -97,7 +97,9 @@ def run_one(spec: TrialSpec, argv: list[str] | None = None) -> TrialOutcome:
     except KeyboardInterrupt:
         return TrialOutcome(spec, "aborted", "interrupted")
     r, rep = done.result, done.recording
-    robot_s = float(r.series["t"][-1]) if len(r.series) else 0.0
+    s = r.series
+    robot_s = float(s["t"][-1]) if len(s) else 0.0
+    end = {"x_normal_m": "x_n", "x_tangential_m": "x_t", "force_normal_n": "f_n"}
     out = TrialOutcome(
         spec,
         r.status,
@@ -106,6 +108,7 @@ def run_one(spec: TrialSpec, argv: list[str] | None = None) -> TrialOutcome:
         robot_s=robot_s,
         estimates=dict(r.estimates),
         recording=rep.line() if rep is not None else "",
+        end_pose={k: round(float(s[c][-1]), 6) for k, c in end.items()} if len(s) else {},
     )
     if rep is not None and not rep.complete:  # records lost: the file is not a faithful trial
         out.status, out.reason = "failed", f"recording incomplete: {rep.line()}"

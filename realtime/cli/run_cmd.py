@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from hman_driver.config import HManConfig
 
-from ..actions import ACTION_NAMES, Hold
+from ..actions import ACTION_NAMES, Action, Hold, Home
 from ..trial import Trial, TrialResult
 from .common import (
     Target,
@@ -84,6 +84,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--live-host", default="127.0.0.1", help="live view address (default: %(default)s; no authentication)"
     )
+    p.add_argument(
+        "--home",
+        action="store_true",
+        help="after the actions, lift off the object and go back to the home pose (actions.home: "
+        "speed-limited, force-watched, the supervisor on), where the next trial's set-up starts",
+    )
     add_fault_args(p)
     p.add_argument(
         "--dry-run",
@@ -111,8 +117,21 @@ DRY_RUN_S = 5.0  # s of loop in a dry run: long enough to see the timing and the
 
 
 def trial_actions(args: argparse.Namespace, actions: list[str]) -> list[str]:
-    """The action names this run records: ``hold`` for a dry run, else ``actions``."""
-    return [Hold.name] if getattr(args, "dry_run", False) else actions
+    """The action names this run records: ``hold`` for a dry run, else ``actions`` (and ``home``
+    with ``--home``)."""
+    if getattr(args, "dry_run", False):
+        return [Hold.name]
+    return [*actions, Home.name] if getattr(args, "home", False) else actions
+
+
+def trial_sequence(args: argparse.Namespace, cfg: HManConfig, actions: list[str]) -> list[str | Action]:
+    """What :class:`Trial` runs after the surface search: the hold of a dry run, or the actions
+    and, with ``--home``, the way back to the home pose."""
+    if getattr(args, "dry_run", False):
+        return [Hold(args.dry_run_s)]
+    if getattr(args, "home", False):
+        return [*actions, Home(cfg.actions.home, cfg.actions.surface_search.force_threshold_n)]
+    return list(actions)
 
 
 def add_fault_args(p: argparse.ArgumentParser) -> None:
@@ -379,7 +398,7 @@ def run_trial(
                 trial = Trial(
                     robot,
                     cfg,
-                    [Hold(args.dry_run_s)] if dry else actions,
+                    trial_sequence(args, cfg, actions),
                     pace=args.pace,
                     search_surface=not dry,
                     status=status,

@@ -14,7 +14,7 @@ from typing import TextIO
 from hman_driver.config import default_config_path
 
 from .. import campaign
-from ..session import Manifest, ManifestError, TrialEntry, load_manifest, utc_now
+from ..session import MANIFEST_VERSION, Manifest, ManifestError, TrialEntry, load_manifest, utc_now
 from . import run_cmd
 from .campaign_cmd import object_list, run_one
 from .common import (
@@ -27,7 +27,7 @@ from .common import (
     positive_int,
 )
 
-PAUSE_S = 5.0  # between two trials on the robot: the object relaxes after the indentation
+PAUSE_S = 5.0  # between two trials on the robot (the finger at home): the object relaxes after the indentation
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -36,8 +36,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="record trials object by object on the robot: mount, trials, next (resumable)",
         description="For each object: ask for it to be mounted (Enter: go on, s: skip it, q: stop), "
         "then record its trials to OUT/<object>/<object>-tNN.mcap (the layout of `hman campaign`, which "
-        "`hman recognise` reads) with a pause between them, and keep OUT/session.json (operator, times, "
-        "config, each trial's status and note). Run again on the same OUT to resume.",
+        "`hman recognise` reads), each ending with the finger lifted off the object and back at the home "
+        "pose (hman run --home), with a pause between them, and keep OUT/session.json (operator, times, "
+        "config, each trial's status, where it left the finger, and note). Run again on the same OUT to resume.",
     )
     add_bus_args(p)
     add_overlay_args(p)
@@ -56,7 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=None,
         metavar="S",
-        help=f"pause between trials (default {PAUSE_S:g} s; 0 flat out)",
+        help=f"pause between trials, the finger at home (default {PAUSE_S:g} s; 0 flat out)",
     )
     p.add_argument("--operator", default=None, help="who records (default: the login name)")
     p.add_argument(
@@ -95,8 +96,9 @@ class Operator:
 
 
 def trial_argv(spec: campaign.TrialSpec, args: argparse.Namespace) -> list[str]:
-    """``hman run`` arguments of one session trial: the campaign's, on this session's bus and pace."""
-    argv = spec.run_argv()
+    """``hman run`` arguments of one session trial: the campaign's, on this session's bus and pace,
+    ending at the home pose (``--home``: the next trial's set-up zeroes the encoders there)."""
+    argv = [*spec.run_argv(), "--home"]
     i = argv.index("--pace")
     argv[i + 1] = args.pace
     for opt, val in (("--interface", args.interface), ("--channel", args.channel)):
@@ -105,6 +107,21 @@ def trial_argv(spec: campaign.TrialSpec, args: argparse.Namespace) -> list[str]:
     for f in args.config_overlay:
         argv += ["--config-overlay", f]
     return argv
+
+
+def finger_put_home(op: Operator, yes: bool, real: bool, home: dict) -> bool:  # type: ignore[type-arg]
+    """A trial that stopped before its way home left the finger where it was, the drives disabled:
+    the next set-up would zero the encoders and bias the sensor there. The operator moves it home
+    by hand (Enter) or stops (q); with ``yes`` on the robot the session stops, on the emulator
+    (every emulated trial starts at home) it goes on. False: stop the session."""
+    where = ", ".join(f"{k} = {v:+.4f}" for k, v in home.items() if k != "reached")
+    print(f"the finger did not get back home ({where or 'no cycle recorded'}); the drives are disabled", flush=True)
+    if yes:
+        if real:
+            print("hman session: stopped: move the finger home by hand, then run the same command to resume", flush=True)
+            return False
+        return True
+    return op.ask("move it to the home pose by hand and press Enter (q: stop): ") != "q"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -145,9 +162,10 @@ def run(args: argparse.Namespace) -> int:
             f"{out}/session.json was recorded with config {manifest.config} and overlays "
             f"{manifest.config_overlays or 'none'}: give the same --config/--config-overlay to resume, or another --out"
         )
+    pause = args.pause_s if args.pause_s is not None else (0.0 if args.pace == "flat-out" else PAUSE_S)
+    manifest.pause_s, manifest.version = pause, MANIFEST_VERSION
     manifest.runs.append({"time": utc_now(), "command": shlex.join(["hman", *sys.argv[1:]])})
     manifest.save(out)
-    pause = args.pause_s if args.pause_s is not None else (0.0 if args.pace == "flat-out" else PAUSE_S)
     specs = campaign.plan(
         out, objects, args.trials, actions=run_cmd.parse_actions(args.actions),
         indentation_s=args.indentation_s, sliding_s=args.sliding_s, config=args.config,
@@ -157,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
         f"hman session: {len(objects)} object(s) × {args.trials} trial(s) via {target} → {out}/", flush=True
     )
     failed = 0
+    stopped = False
     wait = threading.Event()  # the pause: wait() on an event nobody sets
     for obj in objects:
         todo = [s for s in specs if s.object == obj and campaign.recorded_status(s.path) != "completed"]
@@ -183,10 +202,11 @@ def run(args: argparse.Namespace) -> int:
             continue
         for k, spec in enumerate(todo):
             if k and pause > 0:
-                print(f"pause {pause:g} s", flush=True)
+                print(f"pause {pause:g} s (the finger at home)", flush=True)
                 wait.wait(pause)
             outcome = run_one(spec, trial_argv(spec, args))
             print(outcome.line(), flush=True)
+            home = {"reached": outcome.status == "completed", **outcome.end_pose}  # home is the last action
             note = ""
             if not args.yes:
                 note = op.ask(f"note for {obj} t{spec.trial:02d} (Enter: none): ")
@@ -199,10 +219,18 @@ def run(args: argparse.Namespace) -> int:
                     outcome.reason,
                     utc_now(),
                     note,
+                    home,
                 )
             )
             manifest.save(out)
             failed += not outcome.ok
+            if not home["reached"] and not finger_put_home(op, args.yes, real, home):
+                stopped = True
+                break
+        if stopped:
+            break
+        if home["reached"]:
+            print(f"{obj}: done; the finger is at home: swap the object", flush=True)
     done = sum(e.status == "completed" for e in manifest.entries)
     print(
         f"hman session: {done} trial(s) completed in {out}/session.json; {failed} not completed this run",
