@@ -2,10 +2,15 @@
 # An overlay: load it on top of config/hman.yaml with
 #   hman run --config-overlay config/first-run.yaml …
 # Every limit here is enforced by what already enforces it in hman.yaml: the loop's supervisor
-# (safety.*: the trial stops, zero torque, drives disabled) and HMan.write / the drives' 0x6072
-# (drives.max_torque_permille). The actions are scaled down so that a trial on a soft object
-# still completes inside these limits (tests/test_deploy_overlays.py runs one on the emulator);
-# a stiff one need not: on the emulator a steel plate stops at 10.5 N > max_normal_force_n.
+# (safety.*: the trial stops, zero torque, drives disabled), HMan.write / the drives' 0x6072
+# (drives.max_torque_permille) and the controller (controller.saturation_n); a test per limit in
+# tests/test_deploy_overlays.py trips it with this overlay and not without. The actions are
+# scaled down so that a trial completes inside these limits on every object of the library, stiff
+# ones included (on the emulator, trial 0 of each object and trials 1-3 of steel, acrylic and
+# memory foam: peak f⊥ ≤ 6.3 N on steel, ≤ 8.2 N over all (memory foam),
+# speed ≤ 0.10 m/s, x⊥ ≤ 0.052 m, x∥ ≤ 0.040 m, |τ| ≤ 0.077 N·m). The tap sets the peak on a
+# stiff object: its impact force grows with the approach speed times √(κ m) (≈ 425 kg/s on steel),
+# so 0.03 m/s gave 10.6 N on steel and stopped the trial; 0.015 m/s gives ~6 N.
 
 safety:
   max_normal_force_n: 10.0            # hman.yaml: 30 N
@@ -20,6 +25,6 @@ controller:
   saturation_n: [8.0, 8.0]            # |u| per axis; both saturated = 0.12 N·m per motor = 600 ‰
 
 actions:
-  tap: {approach_speed_m_per_s: 0.03}
+  tap: {approach_speed_m_per_s: 0.015}   # hman.yaml: 0.05 m/s (steel ≈ 20 N)
   indentation: {max_force_n: 5.0}
   sliding: {speed_m_per_s: 0.02, normal_force_n: 2.0}
