@@ -13,7 +13,10 @@ the frames from ids nobody listens to. The host's side is :mod:`realtime.host`.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -145,12 +148,26 @@ def read_back_pdos(drive: Cia402Drive, pf: Preflight) -> list[dict[str, Any]]:
     return out
 
 
+@contextlib.contextmanager
+def quiet_sdo_aborts() -> Iterator[None]:
+    """canopen logs an ERROR line for the SDO it aborts on a timeout; a node that does not answer
+    is what the preflight asks about, and it says so as a problem, not as a log line."""
+    logger = logging.getLogger("canopen.sdo.client")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
 def check_drive(drive: Cia402Drive, wait_s: float, pf: Preflight) -> dict[str, Any]:
     """One drive, as far as it answers."""
     n = drive.node_id
     out: dict[str, Any] = {"name": drive.name, "node_id": n}
     try:
-        device_type = drive.read(0x1000)
+        with quiet_sdo_aborts():
+            device_type = drive.read(0x1000)
     except can.CanError as exc:  # our own send refused: the bus, not the node
         out.update(answering=None)
         send_failed(exc, pf)

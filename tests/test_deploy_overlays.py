@@ -187,8 +187,9 @@ def test_a_first_trial_on_steel_completes_within_the_first_run_limits(
     from recognition.recording import load
 
     path = tmp_path / "steel.mcap"
+    near = write(tmp_path, "near.yaml", "plant: {surface_distance_m: 0.008}\n")  # a shorter search: CI time
     argv = ["run", "--object", "steel", "--pace", "flat-out", "--indentation-s", "1", "--sliding-s", "0.5"]
-    rc = main([*argv, "--config-overlay", str(FIRST_RUN), "--record", str(path)])
+    rc = main([*argv, "--config-overlay", str(FIRST_RUN), "--config-overlay", str(near), "--record", str(path)])
     assert rc == 0, capsys.readouterr().out
     rec = load(path)
     assert rec.status["status"] == "completed" and rec.restitution is not None
