@@ -29,6 +29,8 @@ from hman_driver.cia402 import DriveState
 from hman_driver.codecs.can_error import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_RX_PASSIVE, error_frame
 from hman_driver.codecs.netft import GAUGE_LIMIT, OP_GAUGES_B, OP_READ_GAUGES, can_id
 
+from .nodes.pdo import value_key
+
 
 class FaultSpecError(ValueError):
     """A ``--fault`` that cannot be parsed; ``str()`` is one line naming the kind or argument."""
@@ -82,6 +84,30 @@ def _code(text: str) -> int:
     return c
 
 
+def _u32(text: str) -> int:
+    v = int(text, 0)
+    if not 0 <= v <= 0xFFFFFFFF:
+        raise ValueError("an UNSIGNED32 0..0xFFFFFFFF")
+    return v
+
+
+#: CiA 301 mapping entry (index << 16 | sub << 8 | bit length) of 0x6041:00 statusword, UNSIGNED16
+STATUSWORD_ENTRY = 0x60410010
+
+
+def keep_other_mapping(node: Any, where: tuple[int, int], entry: int) -> None:
+    """The emulated ``node`` stores ``entry`` at mapping object ``where`` whatever is written there
+    (a drive whose firmware does not take the mapping)."""
+    original = node.set_data
+
+    def set_data(index, subindex, data, check_writable=False):  # type: ignore[no-untyped-def]
+        if (index, subindex) == where:
+            data = entry.to_bytes(4, "little")
+        return original(index, subindex, data, check_writable)
+
+    node.set_data = set_data
+
+
 def _bit(text: str) -> int:
     b = int(text, 0)
     if not 0 <= b <= 15:
@@ -119,6 +145,20 @@ KINDS: dict[str, FaultKind] = {
         # watch is silenced too), where a real one would quick-stop (drive-heartbeat, master-hang).
         FaultKind(
             "node-missing", "a drive that is not there: no SDO reply, heartbeat or PDO", (NODE,),
+            preflight_only=True,
+        ),
+        # Another device than the EDS describes; the defaults are the maxon EPOS4 Module 50/5's
+        # [DeviceInfo] (tests/fixtures/eds/maxon_epos4_50-5.eds).
+        FaultKind(
+            "wrong-identity",
+            "the drive reports another vendor/product in 0x1018 than its EDS",
+            (NODE, Arg("vendor", _u32, 0x000000FB, "0x1018:01"), Arg("product", _u32, 0x61500000, "0x1018:02")),
+            preflight_only=True,
+        ),
+        FaultKind(
+            "wrong-mapping",
+            "the drive keeps 0x6041:00/16 (statusword) as TPDO 1's second entry whatever is written",
+            (NODE,),
             preflight_only=True,
         ),
         FaultKind("leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "nmt_state"),
@@ -325,6 +365,11 @@ class FaultInjector:
             self._node(f)._set_heartbeat_ms(0)
         elif name == "node-missing":
             self._node(f).silent = True
+        elif name == "wrong-identity":
+            d = self._node(f)
+            d._v[value_key(0x1018, 1)], d._v[value_key(0x1018, 2)] = a["vendor"], a["product"]
+        elif name == "wrong-mapping":
+            keep_other_mapping(self._node(f).node, (0x1A00, 2), STATUSWORD_ENTRY)
         elif name == "leave-operational":
             self._node(f).leave_operational()
         elif name == "drive-fault":

@@ -104,26 +104,26 @@ def test_a_missing_node_is_named(capsys: pytest.CaptureFixture[str]) -> None:
     assert out["nodes"]["2"]["answering"] is False and out["nodes"]["1"]["answering"] is True
 
 
-def test_a_wrong_pdo_mapping_is_named() -> None:
+def test_a_wrong_pdo_mapping_is_named(capsys: pytest.CaptureFixture[str]) -> None:
     """A drive that keeps another object than the one written (0x6041 statusword, UNSIGNED16)
     in TPDO 1's second entry."""
-
-    def keep_other_mapping(emu) -> None:  # type: ignore[no-untyped-def]
-        node = emu.drives[0].node
-        original = node.set_data
-
-        def set_data(index, subindex, data, check_writable=False):  # type: ignore[no-untyped-def]
-            if (index, subindex) == (0x1A00, 2):
-                data = (0x60410010).to_bytes(4, "little")
-            return original(index, subindex, data, check_writable)
-
-        node.set_data = set_data
-
-    pf = preflight(before=keep_other_mapping)
-    assert [p.node for p in pf.problems] == [1]
-    assert pf.problems[0].what == (
+    rc, out = check_json(capsys, "--fault", "wrong-mapping:node=1")
+    assert rc == 1
+    assert [p["node"] for p in out["problems"]] == [1]
+    assert out["problems"][0]["what"] == (
         "node 1 TPDO 1: maps 0x6064:00/32, 0x6041:00/16, config 0x6064:00/32, 0x6077:00/16"
     )
+
+
+def test_a_drive_that_is_not_its_eds_device_is_named_and_not_configured(capsys: pytest.CaptureFixture[str]) -> None:
+    """config/drive.eds [DeviceInfo]: ProductNumber=0x00000402 (VendorNumber 0: not checked); the
+    fault's default is the EPOS4 50/5's ProductNumber=0x61500000 (its vendor EDS)."""
+    rc, out = check_json(capsys, "--fault", "wrong-identity:node=2")
+    assert rc == 1
+    assert [(p["node"], p["what"]) for p in out["problems"]] == [
+        (2, "node 2: 0x1018 product is 0x61500000, the EDS drive.eds [DeviceInfo] says 0x00000402")
+    ]
+    assert out["nodes"]["2"]["identity_matches_eds"] is False and "pdos" not in out["nodes"]["2"]
 
 
 def test_an_eds_without_a_needed_object_is_a_problem_of_each_node(
