@@ -29,6 +29,8 @@ from hman_driver.cia402 import DriveState
 from hman_driver.codecs.can_error import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_RX_PASSIVE, error_frame
 from hman_driver.codecs.netft import GAUGE_LIMIT, OP_GAUGES_B, OP_READ_GAUGES, can_id
 
+from .nodes.pdo import value_key
+
 
 class FaultSpecError(ValueError):
     """A ``--fault`` that cannot be parsed; ``str()`` is one line naming the kind or argument."""
@@ -49,6 +51,9 @@ class FaultKind:
     args: tuple[Arg, ...] = ()
     #: what the supervisor is expected to say (the condition name), for the fault matrix
     condition: str = ""
+    #: a fault found before any trial (``hman check`` plays it from its first frame); not in the
+    #: fault matrix, refused by ``hman run`` and ``hman sim``
+    preflight_only: bool = False
 
 
 def _prob(text: str) -> float:
@@ -77,6 +82,30 @@ def _code(text: str) -> int:
     if not 0x1000 <= c <= 0xFFFF:
         raise ValueError("an EMCY error code 0x1000..0xFFFF")
     return c
+
+
+def _u32(text: str) -> int:
+    v = int(text, 0)
+    if not 0 <= v <= 0xFFFFFFFF:
+        raise ValueError("an UNSIGNED32 0..0xFFFFFFFF")
+    return v
+
+
+#: CiA 301 mapping entry (index << 16 | sub << 8 | bit length) of 0x6041:00 statusword, UNSIGNED16
+STATUSWORD_ENTRY = 0x60410010
+
+
+def keep_other_mapping(node: Any, where: tuple[int, int], entry: int) -> None:
+    """The emulated ``node`` stores ``entry`` at mapping object ``where`` whatever is written there
+    (a drive whose firmware does not take the mapping)."""
+    original = node.set_data
+
+    def set_data(index, subindex, data, check_writable=False):  # type: ignore[no-untyped-def]
+        if (index, subindex) == where:
+            data = entry.to_bytes(4, "little")
+        return original(index, subindex, data, check_writable)
+
+    node.set_data = set_data
 
 
 def _bit(text: str) -> int:
@@ -111,6 +140,27 @@ KINDS: dict[str, FaultKind] = {
             "sensor_fault",
         ),
         FaultKind("drive-heartbeat", "a drive stops its heartbeat", (NODE,), "heartbeat_lost"),
+        # A node that is not there: the emulated drive neither answers nor hears anything. Preflight
+        # only: a drive cut off mid-trial keeps its last torque in the emulator (its own heartbeat
+        # watch is silenced too), where a real one would quick-stop (drive-heartbeat, master-hang).
+        FaultKind(
+            "node-missing", "a drive that is not there: no SDO reply, heartbeat or PDO", (NODE,),
+            preflight_only=True,
+        ),
+        # Another device than the EDS describes; the defaults are the maxon EPOS4 Module 50/5's
+        # [DeviceInfo] (tests/fixtures/eds/maxon_epos4_50-5.eds).
+        FaultKind(
+            "wrong-identity",
+            "the drive reports another vendor/product in 0x1018 than its EDS",
+            (NODE, Arg("vendor", _u32, 0x000000FB, "0x1018:01"), Arg("product", _u32, 0x61500000, "0x1018:02")),
+            preflight_only=True,
+        ),
+        FaultKind(
+            "wrong-mapping",
+            "the drive keeps 0x6041:00/16 (statusword) as TPDO 1's second entry whatever is written",
+            (NODE,),
+            preflight_only=True,
+        ),
         FaultKind("leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "nmt_state"),
         FaultKind(
             "drive-fault",
@@ -256,6 +306,17 @@ class FaultInjector:
         """The trial starts now: ``@T`` counts from the next SYNC."""
         self.cycles = 0
 
+    def start_now(self) -> None:
+        """Arm, and act at once on every fault due at 0 s, before any SYNC: ``hman check``'s
+        preflight sends SYNCs only for the sensor's sample, and a missing node or a status bit
+        must be there from its first SDO on."""
+        self.arm()
+        for f in self.faults:
+            if not f.active and f.at_s <= 0.0:
+                f.active, f.cycle = True, 0
+                self._activate(f)
+                self.log.append((0, f.spec or f.name))
+
     def on_sync(self) -> None:
         """Called by the emulator at each SYNC, before the plant steps and the nodes publish."""
         if self.cycles < 0:
@@ -302,6 +363,13 @@ class FaultInjector:
             emu.netft.raise_status(a["bit"])
         elif name == "drive-heartbeat":
             self._node(f)._set_heartbeat_ms(0)
+        elif name == "node-missing":
+            self._node(f).silent = True
+        elif name == "wrong-identity":
+            d = self._node(f)
+            d._v[value_key(0x1018, 1)], d._v[value_key(0x1018, 2)] = a["vendor"], a["product"]
+        elif name == "wrong-mapping":
+            keep_other_mapping(self._node(f).node, (0x1A00, 2), STATUSWORD_ENTRY)
         elif name == "leave-operational":
             self._node(f).leave_operational()
         elif name == "drive-fault":

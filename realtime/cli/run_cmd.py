@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 from hman_driver.config import HManConfig
 
-from ..actions import ACTION_NAMES, Hold
+from ..actions import ACTION_NAMES, Action, Hold, Home
 from ..trial import Trial, TrialResult
 from .common import (
     Target,
@@ -84,6 +84,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--live-host", default="127.0.0.1", help="live view address (default: %(default)s; no authentication)"
     )
+    p.add_argument(
+        "--home",
+        action="store_true",
+        help="after the actions, lift off the object and go back to the home pose (actions.home: "
+        "speed-limited, force-watched, the supervisor on), where the next trial's set-up starts",
+    )
     add_fault_args(p)
     p.add_argument(
         "--dry-run",
@@ -111,8 +117,21 @@ DRY_RUN_S = 5.0  # s of loop in a dry run: long enough to see the timing and the
 
 
 def trial_actions(args: argparse.Namespace, actions: list[str]) -> list[str]:
-    """The action names this run records: ``hold`` for a dry run, else ``actions``."""
-    return [Hold.name] if getattr(args, "dry_run", False) else actions
+    """The action names this run records: ``hold`` for a dry run, else ``actions`` (and ``home``
+    with ``--home``)."""
+    if getattr(args, "dry_run", False):
+        return [Hold.name]
+    return [*actions, Home.name] if getattr(args, "home", False) else actions
+
+
+def trial_sequence(args: argparse.Namespace, cfg: HManConfig, actions: list[str]) -> list[str | Action]:
+    """What :class:`Trial` runs after the surface search: the hold of a dry run, or the actions
+    and, with ``--home``, the way back to the home pose."""
+    if getattr(args, "dry_run", False):
+        return [Hold(args.dry_run_s)]
+    if getattr(args, "home", False):
+        return [*actions, Home(cfg.actions.home, cfg.actions.surface_search.force_threshold_n)]
+    return list(actions)
 
 
 def add_fault_args(p: argparse.ArgumentParser) -> None:
@@ -130,13 +149,23 @@ def add_fault_args(p: argparse.ArgumentParser) -> None:
     )
 
 
-def check_faults(args: argparse.Namespace) -> None:
-    """``--fault`` acts on the emulator: refuse it on a real bus, before anything runs."""
+def check_faults(args: argparse.Namespace, preflight: bool = False) -> None:
+    """``--fault`` acts on the emulator: refuse it on a real bus, before anything runs; a
+    preflight-only kind (a node missing) only for ``hman check`` (``preflight``)."""
     if getattr(args, "fault", None) and is_real_bus(args):
         raise UsageError(
             f"--fault is injected by the emulator; on {args.interface} {args.channel} there is none "
             "(run without --interface, or inject in `hman sim`)"
         )
+    if not preflight:
+        refuse_preflight_faults(args)
+
+
+def refuse_preflight_faults(args: argparse.Namespace) -> None:
+    """A preflight-only ``--fault`` kind is for ``hman check``: refused by ``run`` and ``sim``."""
+    for f in getattr(args, "fault", None) or ():
+        if f.kind.preflight_only:
+            raise UsageError(f"--fault {f.spec or f.name}: a preflight fault, played by `hman check` only")
 
 
 def add_duration_args(p: argparse.ArgumentParser) -> None:
@@ -369,7 +398,7 @@ def run_trial(
                 trial = Trial(
                     robot,
                     cfg,
-                    [Hold(args.dry_run_s)] if dry else actions,
+                    trial_sequence(args, cfg, actions),
                     pace=args.pace,
                     search_surface=not dry,
                     status=status,
