@@ -607,63 +607,42 @@ class HMan:
         """Leave the robot safe: zero torque, quick stop + disable voltage, NMT pre-operational.
 
         Safe to call more than once and from any phase; every step is attempted even if an
-        earlier one fails (a drive may already be gone)."""
+        earlier one fails (a drive may already be gone), and a Ctrl-C or SIGTERM arriving in any
+        step (also while it looks for the drives that still answer) is held until the last step
+        ran, then re-raised."""
         if self._shut:
             return
         self._shut = True
-        steps = []
+        held: list[BaseException] = []
         if self._cyclic:
-            steps.append(("zero torque, and the SYNC that applies it", self.zero_torque))
-            for d in range(len(self.node_ids)):
-                steps.append(
-                    (
-                        f"quick stop node {self.node_ids[d]}",
-                        lambda d=d: self.send_controlword(d, int(Cw.QUICK_STOP)),
-                    )
-                )
-            for d in range(len(self.node_ids)):
-                steps.append(
-                    (
-                        f"disable voltage node {self.node_ids[d]}",
-                        lambda d=d: self.send_controlword(d, int(Cw.DISABLE_VOLTAGE)),
-                    )
-                )
+            self._run_steps(self._pdo_stop_steps(), held)
             # Then make sure by SDO: a drive that left NMT OPERATIONAL on its own, or no longer
             # takes its RPDOs, heard neither the zero torque nor the quick stop above. SDO works in
             # PRE-OPERATIONAL (CiA 301); quick_stop()/disable() read the state first and do
             # nothing more where the PDOs worked. Not for a drive whose heartbeat is lost: each
             # request would only wait out the SDO timeout.
-            alive = self._alive_drives()
-            if alive:
-                steps.append(("restart the notifier for SDO", self._start_notifier))
-            for d in alive:
-                drive = self.drives[d]
-                steps.append((f"quick stop node {self.node_ids[d]} (SDO check)", drive.quick_stop))
-                steps.append((f"disable voltage node {self.node_ids[d]} (SDO check)", drive.disable))
+            alive: list[int] = []
+            n_held = len(held)
+            find = ("find the drives that still answer", lambda: alive.extend(self._alive_drives()))
+            self._run_steps([find], held)
+            if len(held) > n_held and not alive:  # cut short: check every drive (slower, not unsafe)
+                alive = list(range(len(self.drives)))
+            self._run_steps(self._sdo_check_steps(alive), held)
         elif self._maybe_enabled:
             # Set-up failed part-way through enabling (e.g. one drive faulted): the others may be
             # OPERATION ENABLED. The notifier still runs, so confirmed SDO writes work.
+            steps: list[tuple[str, Callable[[], object]]] = []
             for d, drive in enumerate(self.drives):
                 zero = lambda drive=drive: drive.write(0x6071, 0, 0)  # noqa: E731
                 steps.append((f"zero target torque node {self.node_ids[d]} (SDO)", zero))
                 steps.append((f"quick stop node {self.node_ids[d]} (SDO)", drive.quick_stop))
                 steps.append((f"disable voltage node {self.node_ids[d]} (SDO)", drive.disable))
-        for n in self.node_ids:
-            steps.append(
-                (
-                    f"NMT pre-operational node {n}",
-                    lambda n=n: self.network.send_message(0x000, bytes([0x80, n])),
-                )
-            )
-        interrupted: BaseException | None = None
-        for what, fn in steps:
-            try:
-                fn()
-            except Exception as exc:  # keep going: the remaining steps still make the robot safer
-                log.error("shutdown: %s failed: %s", what, exc)
-            except (KeyboardInterrupt, SystemExit) as exc:  # Ctrl-C / SIGTERM mid-shutdown: finish first
-                log.error("shutdown: %s interrupted (%s); finishing the shutdown", what, type(exc).__name__)
-                interrupted = interrupted or exc
+            self._run_steps(steps, held)
+        nmt = self.network.send_message
+        self._run_steps(
+            [(f"NMT pre-operational node {n}", lambda n=n: nmt(0x000, bytes([0x80, n]))) for n in self.node_ids],
+            held,
+        )
         self._cyclic = False
         self._stop_notifier()
         if self._master_hb is not None:  # last: the drives are already stopped and disabled
@@ -674,8 +653,42 @@ class HMan:
             self._master_hb = None
         if self._own_bus:
             self.bus.shutdown()
-        if interrupted is not None:
-            raise interrupted
+        if held:
+            raise held[0]
+
+    @staticmethod
+    def _run_steps(steps: Sequence[tuple[str, Callable[[], object]]], held: list[BaseException]) -> None:
+        """Run every step whatever the others do: an error is logged; a Ctrl-C / SIGTERM
+        (KeyboardInterrupt, SystemExit) is appended to ``held`` and the next step runs."""
+        for what, fn in steps:
+            try:
+                fn()
+            except Exception as exc:  # keep going: the remaining steps still make the robot safer
+                log.error("shutdown: %s failed: %s", what, exc)
+            except (KeyboardInterrupt, SystemExit) as exc:  # Ctrl-C / SIGTERM mid-shutdown: finish first
+                log.error("shutdown: %s interrupted (%s); finishing the shutdown", what, type(exc).__name__)
+                held.append(exc)
+
+    def _pdo_stop_steps(self) -> list[tuple[str, Callable[[], object]]]:
+        """Cyclic phase: the zero torque and its SYNC, then quick stop and disable voltage by PDO."""
+        steps: list[tuple[str, Callable[[], object]]] = [
+            ("zero torque, and the SYNC that applies it", self.zero_torque)
+        ]
+        for word, what in ((Cw.QUICK_STOP, "quick stop"), (Cw.DISABLE_VOLTAGE, "disable voltage")):
+            for d, n in enumerate(self.node_ids):
+                steps.append((f"{what} node {n}", lambda d=d, word=word: self.send_controlword(d, int(word))))
+        return steps
+
+    def _sdo_check_steps(self, alive: Sequence[int]) -> list[tuple[str, Callable[[], object]]]:
+        """The same stop by confirmed SDO for the drives in ``alive`` (indices)."""
+        steps: list[tuple[str, Callable[[], object]]] = []
+        if alive:
+            steps.append(("restart the notifier for SDO", self._start_notifier))
+        for d in alive:
+            drive = self.drives[d]
+            steps.append((f"quick stop node {self.node_ids[d]} (SDO check)", drive.quick_stop))
+            steps.append((f"disable voltage node {self.node_ids[d]} (SDO check)", drive.disable))
+        return steps
 
     def _alive_drives(self) -> list[int]:
         """Drive indices that answer (set up, heartbeat not lost), for the shutdown's SDO check."""

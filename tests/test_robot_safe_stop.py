@@ -11,6 +11,7 @@ import can
 import pytest
 from test_integration_inprocess import cycle
 
+from hman_driver.cia402 import DriveState
 from hman_driver.config import load_config
 from hman_driver.robot import Command, HMan
 from realtime.supervisor import SafetyStop, Supervisor
@@ -127,3 +128,34 @@ def test_ctrl_c_during_shutdown_does_not_skip_the_remaining_steps(rig, monkeypat
     frames = drain(tap)
     assert (0x302, b"\x02\x00") in frames  # node 2's quick stop, after node 1's was interrupted
     assert (0x000, b"\x80\x01") in frames and (0x000, b"\x80\x02") in frames
+
+
+def test_ctrl_c_while_shutdown_looks_for_live_drives_does_not_skip_the_sdo_check(rig, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A KeyboardInterrupt while shutdown() reads the queued heartbeats to find the drives that
+    still answer (``_alive_drives``) is held too: every drive still gets the SDO check (here it
+    finds node 2 still OPERATION ENABLED, its PDO quick stop lost) and both get NMT
+    pre-operational (0x000, data 80 nn); then the interrupt goes on to the caller. On the old
+    code the interrupt left the shutdown there: no SDO, no NMT."""
+    robot, emu, tap = rig
+    robot.setup()
+    for _ in range(5):
+        cycle(robot, Command(1.0, 0.0))
+    drain(tap)
+    real = robot.send_controlword
+
+    def node2_pdo_lost(d: int, word: int) -> None:  # node 2 hears none of the PDO stop
+        if d == 0:
+            real(d, word)
+
+    def interrupted() -> list[int]:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(robot, "send_controlword", node2_pdo_lost)
+    monkeypatch.setattr(robot, "_alive_drives", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        robot.shutdown()
+    frames = drain(tap)
+    # SDO download of 0x6040:00 = 0x0002 (quick stop) to node 2: 0x602, 2B 40 60 00 02 00 00 00
+    assert (0x602, bytes.fromhex("2b40600002000000")) in frames
+    assert (0x000, b"\x80\x01") in frames and (0x000, b"\x80\x02") in frames
+    assert emu.drives[1].state is not DriveState.OPERATION_ENABLED
