@@ -38,6 +38,8 @@ from .codecs.netft import REPLY_LENGTH, Wrench, can_id
 from .codecs.pdo import PdoCodec
 from .codecs.scaling import increments_to_rad, permille_to_torque, torque_to_permille
 from .config import DriveNodeConfig, HManConfig, load_config, resolve
+from .config.bounds import controlword_mapping_problem
+from .drive_errors import DriveConfigError
 from .kinematics import HManKinematics
 from .netft import NetFtClient, SensorSetupError
 from .transport import master_receive_ids, open_bus
@@ -195,6 +197,9 @@ class HMan:
         # kernel filters (transport.master_receive_ids) come from the same table.
         for cid, role in master_receive_table(cfg).items():
             self._dispatch[cid] = self._handler(role)
+        problem = controlword_mapping_problem(cfg.drives.pdos)
+        if problem:  # the loader refuses it too; this guards a config built in code
+            raise DriveConfigError(f"drives.pdos: expected {problem}", self.node_ids[0])
         self._controlword = [int(Cw.DISABLE_VOLTAGE)] * len(self.node_ids)
         # N·m at 1000 ‰ per drive; known from the config unless the drive must be read
         # (torque_reference rated_current, or rated_torque without rated_torque_nm): set in setup().
@@ -579,21 +584,15 @@ class HMan:
         return [decode_state(v["statusword"]) for v in self._values]
 
     def send_controlword(self, d: int, word: int) -> None:
-        """Controlword to drive index ``d`` through its event RPDO if mapped, else by SDO."""
+        """Controlword to drive index ``d`` through its event RPDO (construction refuses a mapping
+        without one: ``config.bounds.controlword_mapping_problem``), sent at once."""
         self._controlword[d] = word
         for cob, codec, dd in self._rpdo_event:
             if dd == d and "controlword" in codec.names:
                 vals = {"controlword": word, "target_torque": 0}
-                self.bus.send(
-                    can.Message(
-                        arbitration_id=cob,
-                        data=codec.pack(*(vals[n] for n in codec.names)),
-                        is_extended_id=False,
-                    )
-                )
+                data = codec.pack(*(vals[n] for n in codec.names))
+                self.bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
                 return
-        if self.drives:
-            self.drives[d].write_controlword(word)
 
     # ------------------------------------------------------------------ shutdown
     def zero_torque(self) -> None:

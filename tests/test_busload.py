@@ -12,6 +12,8 @@ GENEROUS = {
     "drives": {
         "pdos": [
             {"direction": "rx", "number": 1, "objects": [0x6040, 0x6071]},
+            # the stop's controlword must also have an event RPDO (config.bounds)
+            {"direction": "rx", "number": 2, "transmission": "event", "objects": [0x6040]},
             {"direction": "tx", "number": 1, "objects": [0x6041, 0x6064, 0x6077]},
             {"direction": "tx", "number": 2, "objects": [0x606C]},
         ]

@@ -159,3 +159,47 @@ def test_ctrl_c_while_shutdown_looks_for_live_drives_does_not_skip_the_sdo_check
     assert (0x602, bytes.fromhex("2b40600002000000")) in frames
     assert (0x000, b"\x80\x01") in frames and (0x000, b"\x80\x02") in frames
     assert emu.drives[1].state is not DriveState.OPERATION_ENABLED
+
+
+# The controlword in the synchronous torque RPDO (RPDO1 = 0x6071 + 0x6040) and no event RPDO for
+# it: in the cyclic phase the old send_controlword fell back to SDO with the notifier stopped, so
+# the shutdown's quick stop and disable voltage each waited out the SDO timeout.
+CONTROLWORD_IN_SYNC_RPDO = """
+drives:
+  pdos:
+    - {direction: rx, number: 1, transmission: sync, objects: [0x6071, 0x6040]}
+    - {direction: tx, number: 1, transmission: sync, objects: [0x6064, 0x6077]}
+    - {direction: tx, number: 2, transmission: event, objects: [0x6041]}
+"""
+
+
+def test_a_controlword_without_an_event_rpdo_is_refused_by_the_config(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from hman_driver.config import ConfigError
+
+    overlay = tmp_path / "cw.yaml"
+    overlay.write_text(CONTROLWORD_IN_SYNC_RPDO)
+    with pytest.raises(ConfigError) as exc:
+        load_config(overlays=[overlay])
+    assert exc.value.key == "drives.pdos"
+    assert "controlword 0x6040 mapped in an RPDO with transmission: event" in str(exc.value)
+
+
+def test_a_controlword_without_an_event_rpdo_is_refused_before_set_up() -> None:
+    """A config built in code (not through the loader) is refused when HMan is built, naming the key."""
+    import dataclasses
+
+    from hman_driver.config.schema import PdoConfig
+    from hman_driver.drive_errors import DriveConfigError
+
+    pdos = (
+        PdoConfig("rx", 1, (0x6071, 0x6040), "sync"),
+        PdoConfig("tx", 1, (0x6064, 0x6077), "sync"),
+        PdoConfig("tx", 2, (0x6041,), "event"),
+    )
+    cfg = dataclasses.replace(CFG, drives=dataclasses.replace(CFG.drives, pdos=pdos))
+    bus = can.Bus(interface="virtual", channel=f"cw-{uuid.uuid4().hex[:8]}")
+    try:
+        with pytest.raises(DriveConfigError, match=r"drives.pdos: expected the controlword 0x6040"):
+            HMan(cfg, bus=bus)
+    finally:
+        bus.shutdown()

@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from .schema import HManConfig
+    from .schema import HManConfig, PdoConfig
 
 
 @dataclass(frozen=True)
@@ -227,6 +228,25 @@ def _check_pdos(cfg: HManConfig) -> None:
                 pdo.number,
                 f"a {pdo.direction} PDO number not already used (drives.pdos[{first}] is {pdo.direction} {pdo.number})",
             )
+    problem = controlword_mapping_problem(cfg.drives.pdos)
+    if problem:
+        raise BoundError("drives.pdos", [f"{p.direction} {p.number}" for p in cfg.drives.pdos], problem)
+
+
+CONTROLWORD = 0x6040
+
+
+def controlword_mapping_problem(pdos: Sequence[PdoConfig]) -> str:
+    """What is wrong with where the controlword travels ("" if nothing): it must be in an
+    event-driven RPDO. In the cyclic phase the master's quick stop and disable voltage go out by
+    that RPDO at once; without it they would go by SDO while the notifier that answers SDO is
+    stopped (each request timing out), and in a sync RPDO they would wait for a SYNC."""
+    if any(p.direction == "rx" and p.transmission == "event" and CONTROLWORD in p.objects for p in pdos):
+        return ""
+    return (
+        "the controlword 0x6040 mapped in an RPDO with transmission: event (the quick stop and "
+        "disable voltage of a stop go out by it at once; by SDO or a sync RPDO they would not)"
+    )
 
 
 def check_bus_budget(cfg: HManConfig, file: str | Path | None) -> None:
