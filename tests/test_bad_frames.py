@@ -1,7 +1,8 @@
 """Random frames on every CAN id the master listens to (hypothesis): ``HMan.read()`` never raises,
 and a frame that is malformed (wrong length for its id, remote, 29-bit) changes nothing and is
 counted. Written against the public API (frames on the bus, ``sync``/``read``, ``stats``), not
-the dispatch table behind it.
+the dispatch table behind it. The force sensor is set up (from replies written by hand from the
+manual), so a well-formed gauge pair would change the state: a malformed one must not.
 
 Lengths are from the standards, not from the code: a CiA 402 TPDO carries its mapped objects
 (0x6064 INTEGER32 + 0x6077 INTEGER16 = 6 bytes; 0x6041 UNSIGNED16 = 2), a heartbeat 1 byte, EMCY
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import struct
 import time
 from collections.abc import Iterator
 
@@ -44,14 +46,54 @@ OTHER_IDS = [0x000, 0x001, 0x07F, 0x100, 0x1FF, 0x600 + NODES[0], 0x7E5, 0x7FF]
 _channels = itertools.count()
 
 
+BASE = CFG.force_sensor.base_id
+
+
+def sensor_frame(opcode: int, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=BASE << 4 | opcode, data=data, is_extended_id=False)
+
+
+def sensor_setup_replies() -> list[can.Message]:
+    """The board's answers to the master's set-up, in the order it asks (ATI 9610-05-1030, all
+    big-endian): firmware 3.8 build 0 (0xF: major, minor, build u16), the slot echoed (0x6), the
+    six matrix rows (0x2/0x3/0x4: two float32 each) of an identity matrix, 1000 counts per N and
+    per N·m (0x7: two u32), units N and N·m (0x8: codes 2, 3), serial "FT-TEST1" (0x5)."""
+    out = [sensor_frame(0xF, bytes([3, 8, 0, 0])), sensor_frame(0x6, bytes([CFG.force_sensor.calibration_slot]))]
+    for row in range(6):
+        coeffs = [1.0 if col == row else 0.0 for col in range(6)]
+        for k, op in enumerate((0x2, 0x3, 0x4)):
+            out.append(sensor_frame(op, struct.pack(">ff", coeffs[2 * k], coeffs[2 * k + 1])))
+    out.append(sensor_frame(0x7, struct.pack(">II", 1000, 1000)))
+    out.append(sensor_frame(0x8, bytes([2, 3])))
+    out.append(sensor_frame(0x5, b"FT-TEST1"))
+    return out
+
+
+def gauges(sg: tuple[int, int, int, int, int, int], status: int = 0) -> list[can.Message]:
+    """A read-gauges reply: opcode 0x0 = status, sg0, sg2, sg4; opcode 0x1 = sg1, sg3, sg5 (int16)."""
+    return [
+        sensor_frame(0x0, struct.pack(">Hhhh", status, sg[0], sg[2], sg[4])),
+        sensor_frame(0x1, struct.pack(">hhh", sg[1], sg[3], sg[5])),
+    ]
+
+
 @pytest.fixture(scope="module")
 def robot() -> Iterator[tuple[HMan, can.BusABC]]:
-    """The master on a virtual bus (no set-up: nothing answers) and a bus to send frames from."""
+    """The master on a virtual bus and a bus to send frames from. The drives are not set up
+    (nothing answers), the force sensor is: its set-up replies are queued before it asks
+    (the virtual bus delivers on send), so the master has a calibration and a well-formed
+    gauge pair becomes a wrench (``test_a_well_formed_gauge_pair_does_act``)."""
     channel = f"bad-frames-{next(_channels)}"
     bus = can.Bus(interface="virtual", channel=channel)
     sender = can.Bus(interface="virtual", channel=channel)
     r = HMan(CFG, bus=bus)
     try:
+        for f in sensor_setup_replies():
+            sender.send(f)
+        r.setup_force_sensor()
+        assert r.netft.calibration is not None
+        while bus.recv(timeout=0) is not None:  # nothing left over for the first test
+            pass
         yield r, sender
     finally:
         sender.shutdown()
@@ -156,3 +198,31 @@ def test_a_well_formed_tpdo_does_act(robot: tuple[HMan, can.BusABC]) -> None:
     before = cycle(r, sender, [zero])
     after = cycle(r, sender, [turn])
     assert after.q[0] - before.q[0] == pytest.approx(2 * math.pi, abs=1e-9)
+
+
+def test_a_well_formed_gauge_pair_does_act(robot: tuple[HMan, can.BusABC]) -> None:
+    """The harness can see a change on the sensor's ids: with the identity matrix and 1000 counts
+    per N of the set-up, sg2 = 5000 counts is Fz = 5 N, which is f⊥ (force_sensor.normal_axis +z)."""
+    r, sender = robot
+    st0 = cycle(r, sender, gauges((0, 0, 0, 0, 0, 0)))
+    st1 = cycle(r, sender, gauges((0, 0, 5000, 0, 0, 0)))
+    assert st0.force_fresh and st1.force_fresh
+    assert st1.force_normal - st0.force_normal == pytest.approx(5.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("which", [0, 1])
+@pytest.mark.parametrize("length", [0, 5, 7])
+def test_a_gauge_pair_with_one_malformed_frame_changes_nothing(
+    robot: tuple[HMan, can.BusABC], which: int, length: int
+) -> None:
+    """The same 5 N pair with one of its frames at a wrong length (opcode 0x0 must be 8 bytes,
+    0x1 6): no sample, the force held, the frame counted as a bad length."""
+    r, sender = robot
+    before = cycle(r, sender, gauges((0, 0, 0, 0, 0, 0)))
+    pair = gauges((0, 0, 5000, 0, 0, 0))
+    pair[which] = sensor_frame(which, bytes(pair[which].data[:length]).ljust(length, b"\x00"))
+    bad0 = sum(r.stats.bad_length.values())
+    after = cycle(r, sender, pair)
+    assert not after.force_fresh and after.wrench is None
+    assert after.force_normal == before.force_normal
+    assert sum(r.stats.bad_length.values()) == bad0 + 1
