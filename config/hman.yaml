@@ -129,5 +129,12 @@ safety:
   max_error_frames: 100
   max_torque_error_nm: 0.02     # torque actual (0x6077) vs the torque sent, the actuation delay allowed for
   max_torque_error_cycles: 20
-  # quick_stop | hold (go on with the measured state, the estimate frozen) | warn
+  # quick_stop | retract | hold (go on with the measured state, the estimate frozen) | warn
   estimator_reaction: quick_stop
+  # condition → reaction over the defaults (docs/faults.md lists them and what each may have);
+  # retract only where the drives and the sensor still work, e.g. {force_normal: retract, workspace: retract}
+  reactions: {}
+  retract_clearance_m: 0.005    # back this far behind where the contact was lost
+  retract_speed_m_per_s: 0.02
+  retract_max_force_n: 5.0      # |u| per axis during the retract
+  retract_timeout_s: 2.0        # not clear by then: quick stop

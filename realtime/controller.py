@@ -75,13 +75,36 @@ class InteractionController:
 
         u⊥ is the law's unless the setpoint asks for free flight (0) or force mode
         (``sp.force_normal`` − c ẋ̂⊥, c = ``sp.force_damping`` or KD⊥, saturated at M⊥); u∥ is
-        always the law's ``out.u_tangential``."""
+        always the law's ``out.u_tangential``; ``sp.force_limit`` saturates both lower than M,
+        ``sp.feed_forward`` False drops ι."""
         out = self(
-            x, xd, (sp.r_normal, sp.r_tangential), (sp.rd_normal, sp.rd_tangential), f_hat, feed_forward
+            x,
+            xd,
+            (sp.r_normal, sp.r_tangential),
+            (sp.rd_normal, sp.rd_tangential),
+            f_hat,
+            feed_forward and sp.feed_forward,
         )
+        if sp.force_limit is not None:
+            out = limited(out, sp.force_limit)
         if sp.free_normal:
             return out, 0.0
         if sp.force_normal is not None:
             c = self.kd[0] if sp.force_damping is None else sp.force_damping
             return out, saturate(sp.force_normal - c * xd[0], self.m[0])
         return out, out.u_normal
+
+
+def limited(out: ControlOutput, limit: float) -> ControlOutput:
+    """``out`` with both axes saturated at ±``limit`` (a setpoint's ``force_limit``)."""
+    un, ut = saturate(out.u_normal, limit), saturate(out.u_tangential, limit)
+    return ControlOutput(
+        un,
+        ut,
+        out.iota_normal,
+        out.iota_tangential,
+        out.phi_normal,
+        out.phi_tangential,
+        out.saturated_normal or un != out.u_normal,
+        out.saturated_tangential or ut != out.u_tangential,
+    )

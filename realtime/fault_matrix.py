@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from hman_driver.config.reactions import STOPPING
+
 #: one spec per kind (sim_backend.faults.KINDS), each made to act at once where it has a rate
 MATRIX_FAULTS: tuple[str, ...] = (
     "drop-tpdo:p=1,burst=1000",
@@ -37,6 +39,8 @@ MATRIX_FAULTS: tuple[str, ...] = (
     "surface-gives-way:factor=0.01",
     "master-hang",
 )
+#: rows run with a reaction other than the default: spec → the safety.reactions it is run with
+RETRACT_ROWS: dict[str, dict[str, str]] = {"surface-gives-way:factor=0.01": {"action": "retract"}}
 INJECT_AT_S = 1.0
 NEAR = {"plant": {"surface_distance_m": 0.008}}
 
@@ -47,21 +51,33 @@ class Row:
     detected: bool
     detect_cycles: int | None
     safe_cycles: int | None
-    reaction: str
+    reaction: str  # the reaction used: quick_stop, retract, retract→quick_stop, warn, hold
     condition: str
     final_state: str
     samples_lost: int
     exit_code: int
+    retract_cycles: int | None = None  # a retract: its cycles (safe_cycles then counts from its end)
+    note: str = ""  # e.g. the heartbeat rows' timeout in cycles
 
 
-def run_row(spec: str, *, config: str | None = None, workdir: Path, seed: int = 0) -> Row:
+def run_row(
+    spec: str, *, config: str | None = None, workdir: Path, seed: int = 0, reactions: dict[str, str] | None = None
+) -> Row:
     """One fault through ``hman run``'s trial path; the recording goes to ``workdir``."""
-    return run_fault(spec, config=config, workdir=workdir, seed=seed)[0]
+    return run_fault(spec, config=config, workdir=workdir, seed=seed, reactions=reactions)[0]
 
 
-def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int = 0) -> tuple[Row, Any, Any]:
-    """:func:`run_row` and what it looked at: the emulator (its drives after the shutdown) and the
-    recording read back (None if it could not be read)."""
+def run_fault(
+    spec: str,
+    *,
+    config: str | None = None,
+    workdir: Path,
+    seed: int = 0,
+    reactions: dict[str, str] | None = None,
+) -> tuple[Row, Any, Any]:
+    """:func:`run_row` and what it looked at: the emulator (its drives after the shutdown; its
+    injector's ``at_stop``, the robot when the trial returned) and the recording read back (None
+    if it could not be read). ``reactions``: ``safety.reactions`` for this run."""
     from recognition.recording import load as load_recording
 
     from .cli import build_parser
@@ -70,7 +86,7 @@ def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int 
     from .supervisor import REACTIONS
 
     name = spec.partition(":")[0].partition("@")[0]
-    path = workdir / f"{name}.mcap"
+    path = workdir / f"{name}{'-' + '-'.join(sorted(reactions.values())) if reactions else ''}.mcap"
     argv = [
         "run",
         "--object",
@@ -88,6 +104,8 @@ def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int 
     args = build_parser("run").parse_args(argv)
     ov = overrides_from(args)
     ov.update(NEAR)
+    if reactions:
+        ov["safety"] = {"reactions": dict(reactions)}
     cfg = load(args, ov)
     done = run_trial(args, cfg, ["indentation"], say=None)
     result, inj = done.result, done.injector
@@ -96,8 +114,12 @@ def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int 
     period = cfg.period_s
     series_t = result.series["t"]
     t0 = float(series_t[0]) if len(series_t) else 0.0
-    condition, detect = done.fault, None
-    if condition:  # a stop: the cycle it happened in recorded no row
+    condition, detect, retract_cycles = done.fault, None, None
+    if condition and done.reaction.startswith("retract"):  # the stop's cycle recorded the retract's first row
+        t_stop = next(t for t, src, _ in result.events if src == "supervisor")
+        detect = round((t_stop - t0) / period) + 1
+        retract_cycles = len(result.series) - detect + 1
+    elif condition:  # a quick stop: the cycle it happened in recorded no row
         detect = len(result.series) + 1
     else:  # a warning: the supervisor's event
         warn = [t for t, src, what in result.events if src == "supervisor" and what.startswith("warning")]
@@ -110,9 +132,9 @@ def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int 
     inj.note_safe()  # the shutdown's last frames
     inj.emulator.poll()  # time passes after the shutdown: the drives finish their quick stop
     safe = None
-    stopping = REACTIONS.get(condition) == "quick_stop"
-    if stopping and inj.safe_cycle is not None and detect is not None:
-        safe = max(0, inj.safe_cycle - detect)
+    reaction = done.reaction or REACTIONS.get(condition, "")
+    if done.fault and inj.safe_cycle is not None and detect is not None:
+        safe = max(0, inj.safe_cycle - detect - (retract_cycles or 0))
     try:
         rec = load_recording(path)
     except Exception:  # a file that cannot be read lost everything
@@ -125,18 +147,22 @@ def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int 
         detected=detected,
         detect_cycles=None if not detected else detect - inject,
         safe_cycles=safe,
-        reaction=REACTIONS.get(condition, "") if detected else "",
+        reaction=reaction if detected else "",
         condition=condition,
         final_state=final,
         samples_lost=max(0, len(result.series) - recorded),
         exit_code=done.exit_code,
+        retract_cycles=retract_cycles,
     )
     return row, inj.emulator, rec
 
 
 def run_matrix(specs: tuple[str, ...] = MATRIX_FAULTS, *, config: str | None = None) -> list[Row]:
+    """Every spec with the default reactions, then :data:`RETRACT_ROWS` with theirs."""
     with tempfile.TemporaryDirectory(prefix="hman-faults-") as tmp:
-        return [run_row(s, config=config, workdir=Path(tmp)) for s in specs]
+        rows = [run_row(s, config=config, workdir=Path(tmp)) for s in specs]
+        rows += [run_row(s, config=config, workdir=Path(tmp), reactions=r) for s, r in RETRACT_ROWS.items()]
+        return rows
 
 
 SAFE_WITHIN_CYCLES = 3  # the goal: a stopping reaction reaches the safe state this soon after detection
@@ -146,20 +172,32 @@ def meets_goal(r: Row) -> bool:
     """Detected, nothing lost, and (a stopping reaction) safe within :data:`SAFE_WITHIN_CYCLES`."""
     if not r.detected or r.samples_lost:
         return False
-    return r.reaction != "quick_stop" or (r.safe_cycles is not None and r.safe_cycles <= SAFE_WITHIN_CYCLES)
+    if r.reaction.startswith("retract") and r.reaction != "retract":  # the retract itself failed
+        return False
+    stops = r.reaction in STOPPING
+    return not stops or (r.safe_cycles is not None and r.safe_cycles <= SAFE_WITHIN_CYCLES)
 
 
 def table(rows: list[Row]) -> str:
-    head = f"{'fault':32s} {'detected':8s} {'detect':>6s} {'safe':>4s} {'reaction':10s} {'condition':16s} {'lost':>4s} {'exit':>4s}  final state"
+    """One line per row; ``safe`` counts from the detection (a retract: from its end, after
+    ``retract`` cycles); the notes follow the table."""
+    head = (
+        f"{'fault':32s} {'detected':8s} {'detect':>6s} {'retract':>7s} {'safe':>4s} {'reaction':19s} "
+        f"{'condition':16s} {'lost':>4s} {'exit':>4s}  final state"
+    )
     lines = [head]
+    notes = []
     for r in rows:
         d = "-" if r.detect_cycles is None else str(r.detect_cycles)
         s = "-" if r.safe_cycles is None else str(r.safe_cycles)
+        rc = "-" if r.retract_cycles is None else str(r.retract_cycles)
         lines.append(
-            f"{r.fault:32s} {r.detected!s:8s} {d:>6s} {s:>4s} {r.reaction:10s} {r.condition:16s} "
+            f"{r.fault:32s} {r.detected!s:8s} {d:>6s} {rc:>7s} {s:>4s} {r.reaction:19s} {r.condition:16s} "
             f"{r.samples_lost:4d} {r.exit_code:4d}  {r.final_state}"
         )
-    return "\n".join(lines)
+        if r.note:
+            notes.append(f"  {r.fault}: {r.note}")
+    return "\n".join(lines + notes)
 
 
 def as_json(rows: list[Row]) -> dict:

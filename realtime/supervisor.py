@@ -1,14 +1,21 @@
 """Safety supervisor: checks every cycle's state and says when the trial must stop.
 
 A stop is never silent: :class:`SafetyStop` names the condition and says what was exceeded or
-lost. Each condition has a reaction (:data:`REACTIONS`, some configurable in ``safety``):
+lost. Each condition has a reaction (the table :data:`CONDITIONS`, in
+``hman_driver/config/reactions.py``: its default and the reactions it may be given; configured
+in ``safety.reactions`` and ``safety.estimator_reaction``):
 
 * ``quick_stop`` — raise :class:`SafetyStop`; the loop zeroes the torque and the caller's
   :meth:`hman_driver.robot.HMan.shutdown` sends CiA 402 quick stop, then disable voltage.
+* ``retract`` — raise :class:`SafetyStop` with ``reaction`` "retract": the trial stops acting and
+  runs :class:`realtime.actions.retract.Retract` (back along −⊥ by the clearance, speed- and
+  force-limited, bounded in time), then ends as a quick stop does. Only for conditions where the
+  drives and the sensor still work (force, workspace, speed, estimator, action). While it runs
+  (:attr:`Supervisor.retracting`) the supervisor still watches the drives, the sensor, the bus and
+  the timing — any stop then is a quick stop — and leaves force, workspace and estimator to the
+  retract's own limits (it starts outside them).
 * ``hold`` — (estimator only) keep going on the measured state, the estimate frozen.
 * ``warn`` — an event in the trial's record (once per condition, with the count at the end).
-
-Retracting as a reaction is not implemented: every stopping reaction is a quick stop.
 """
 
 from __future__ import annotations
@@ -18,36 +25,19 @@ from collections.abc import Callable
 from typing import Any
 
 from hman_driver.cia402 import DriveState, decode_state
+from hman_driver.config.reactions import CONDITIONS, HOLD, QUICK_STOP, RETRACT, STOPPING, WARN
 from hman_driver.config.schema import SafetyConfig
 from hman_driver.heartbeat import NMT_OPERATIONAL, nmt_state_name
 from hman_driver.robot import RobotState
 
-QUICK_STOP, HOLD, WARN = "quick_stop", "hold", "warn"
+__all__ = [
+    "CONDITIONS", "HOLD", "QUICK_STOP", "REACTIONS", "RETRACT", "WARN", "SafetyStop", "Supervisor", "bus_failed"
+]
 
-#: condition → (default reaction, what it watches): the one list the supervisor, the fault
-#: matrix and docs/architecture.md use
-CONDITIONS: dict[str, tuple[str, str]] = {
-    "heartbeat_lost": (QUICK_STOP, "a drive's heartbeat overdue (drives.heartbeat_timeout_s)"),
-    "nmt_state": (QUICK_STOP, "a drive's heartbeat reports a state other than OPERATIONAL"),
-    "reboot": (QUICK_STOP, "a drive sent a boot-up (it rebooted)"),
-    "missed_cycles": (QUICK_STOP, "cycles without drive TPDOs or a force sample"),
-    "statusword": (QUICK_STOP, "a drive left OPERATION ENABLED"),
-    "emcy": (QUICK_STOP, "an EMCY frame (error code, register, node)"),
-    "sensor_fault": (QUICK_STOP, "a critical force-sensor status bit or a saturated gauge"),
-    "sensor_frozen": (QUICK_STOP, "the force sensor repeats the very same sample"),
-    "force_normal": (QUICK_STOP, "f⊥ above safety.max_normal_force_n"),
-    "force_tangential": (QUICK_STOP, "|f∥| above safety.max_tangential_force_n"),
-    "workspace": (QUICK_STOP, "position outside safety.workspace_*"),
-    "speed": (QUICK_STOP, "velocity above safety.max_speed_m_per_s"),
-    "estimator": (QUICK_STOP, "the DEKF diverged (safety.estimator_reaction)"),
-    "overrun": (QUICK_STOP, "more consecutive late cycles than safety.max_overrun_cycles"),
-    "torque_ignored": (QUICK_STOP, "torque actual (0x6077) away from the torque sent (safety.max_torque_error_*)"),
-    "bad_frames": (WARN, "frames on our ids with a wrong length"),
-    "can_error": (QUICK_STOP, "CAN error frames beyond safety.max_error_frames, or error-passive"),
-    "bus_off": (QUICK_STOP, "the controller went bus-off or a send failed"),
-    "action": (QUICK_STOP, "an action could not go on (ActionError, e.g. no surface where it was)"),
-}
-REACTIONS = {k: v[0] for k, v in CONDITIONS.items()}
+#: each condition's default reaction
+REACTIONS = {k: c.default for k, c in CONDITIONS.items()}
+#: what a retract watches itself (it starts beyond these limits); the supervisor skips them meanwhile
+RETRACT_WATCHES = frozenset({"force_normal", "force_tangential", "workspace", "estimator"})
 
 #: drive states that stop a dry run (its drives are never enabled)
 _NOT_IN_DRY_RUN = (DriveState.OPERATION_ENABLED, DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
@@ -56,9 +46,10 @@ _NOT_IN_DRY_RUN = (DriveState.OPERATION_ENABLED, DriveState.FAULT, DriveState.FA
 class SafetyStop(RuntimeError):
     """The supervisor stopped the trial; ``str()`` says why, ``condition`` names the check."""
 
-    def __init__(self, condition: str, message: str) -> None:
+    def __init__(self, condition: str, message: str, reaction: str = QUICK_STOP) -> None:
         super().__init__(message)
         self.condition = condition
+        self.reaction = reaction  # quick_stop or retract
 
 
 class Supervisor:
@@ -94,12 +85,19 @@ class Supervisor:
         self._emcy_seen = len(robot.emcy_log) if robot is not None else 0
         self._err_seen = len(robot.can_errors) if robot is not None else 0
         self._bad_seen = sum(robot.stats.bad_length.values()) if robot is not None else 0
-        self.reactions = dict(REACTIONS, estimator=cfg.estimator_reaction)
+        self.reactions = {c: cfg.reaction(c) for c in CONDITIONS}
+        self.retracting = False  # a retract runs: every stop is a quick stop, RETRACT_WATCHES skipped
 
     def stop(self, condition: str, message: str, t: float = 0.0) -> None:
         """React to ``condition``: raise :class:`SafetyStop` or record a warning."""
-        if self.reactions[condition] == QUICK_STOP:
-            raise SafetyStop(condition, message)
+        reaction = self.reactions[condition]
+        if self.retracting:
+            if condition in RETRACT_WATCHES:
+                return
+            if reaction in STOPPING:
+                raise SafetyStop(condition, message, QUICK_STOP)
+        elif reaction in STOPPING:
+            raise SafetyStop(condition, message, reaction)
         n = self.warned.get(condition, 0)
         self.warned[condition] = n + 1
         if n == 0 and self.on_event is not None:

@@ -25,13 +25,14 @@ from hman_driver.robot import Command, HMan, RobotState
 
 from . import rtsetup
 from .actions import Action, ActionError, Context, SurfaceSearch, build
+from .actions.retract import Retract, RetractFailed
 from .actions.sequencer import Sequencer
 from .clock import Pace, Pacer
 from .controller import InteractionController
 from .feed import EstimatorFeed, dekf_params, rebase, reopens_friction
-from .record import Series, make_row
+from .record import INDEX, Series, make_row
 from .stats import CycleTimer, TimingSummary
-from .supervisor import SafetyStop, Supervisor, bus_failed
+from .supervisor import QUICK_STOP, RETRACT, SafetyStop, Supervisor, bus_failed
 
 __all__ = ["Trial", "TrialResult", "dekf_params", "rebase", "reopens_friction", "summarize", "window_mean"]
 
@@ -95,6 +96,9 @@ class Trial:
             cfg.safety, robot.node_ids, robot, self.ctx.event, lag, drives_enabled=robot.torque_enabled
         )
         self.fault = ""  # the supervisor condition that stopped the trial ("" if none did)
+        self.reaction = ""  # the reaction actually used: quick_stop, retract, retract→quick_stop
+        self.retract: Retract | None = None  # the retract, once a stop diverted the trial to one
+        self._seq: Sequencer | None = None
         self.restitution = RestitutionEstimator(
             cfg.plant.mass_normal_kg, cfg.period_s, cfg.actions.surface_search.force_threshold_n
         )
@@ -116,7 +120,7 @@ class Trial:
         timeout = cfg.loop.cycle_timeout_s if self.pace == "realtime" else FLAT_OUT_TIMEOUT_S
         pacer = Pacer(cfg.period_s, self.pace, cfg.loop.spin_s)
         timer = CycleTimer(cfg.period_s, 1 << 16)
-        seq = Sequencer(self.actions)
+        seq = self._seq = Sequencer(self.actions)
         rows: list[tuple[float, ...]] = []
         append = rows.append
         on_cycle = self.on_cycle
@@ -140,10 +144,14 @@ class Trial:
                     st.x_normal, st.x_tangential, st.force_normal, st.drives_fresh, st.force_fresh
                 )
                 dekf = feed.dekf
-                self.supervisor.check_estimator(dekf, t)
+                self._check_estimator(dekf, t, st)
                 healthy, x, xd, fh, theta = self._estimates(dekf, st)
+                try:
+                    sp = seq.setpoint(t, st, ctx)
+                except ActionError as exc:
+                    self._retract_or_raise(exc, t, st)
+                    sp = seq.setpoint(t, st, ctx)  # the retract's first
                 action = seq.current
-                sp = seq.setpoint(t, st, ctx)
                 if getattr(action, "measuring", False):  # a tap's approach, impact and retract
                     self._measure_tap(action, t, st)
                 out, un = ctrl.for_setpoint(x, xd, sp, fh, healthy)
@@ -169,26 +177,82 @@ class Trial:
                 if max_cycles is not None and n >= max_cycles:
                     status, reason = "aborted", f"stopped after max_cycles = {max_cycles}"
                     break
-        except (SafetyStop, ActionError, can.CanError) as exc:
+        except (SafetyStop, ActionError, RetractFailed, can.CanError) as exc:
             if isinstance(exc, can.CanError):  # bus-off, ENOBUFS on send: a stop, never a traceback
                 exc = bus_failed(exc)
-            self.fault = getattr(exc, "condition", "action")
-            status, reason = "aborted", f"{type(exc).__name__}: {exc}"
+            status, reason = "aborted", self._stopped(exc)
             ctx.event(rows[-1][0] if rows else 0.0, "supervisor", reason)
         except KeyboardInterrupt:
-            status, reason = "aborted", "interrupted (Ctrl-C)"
+            status, reason = "aborted", self._stopped(None)
             ctx.event(rows[-1][0] if rows else 0.0, "supervisor", reason)
         finally:
             self._release(rt)
+        if self.retract is not None and status == "completed":  # the retract came through
+            status, reason = "aborted", self.retract.why
+            ctx.event(rows[-1][0] if rows else 0.0, "supervisor", f"retract done: {self._retract_outcome(rows)}")
         windows = seq.close(rows[-1][0] if rows else None)
         return self._result(status, reason, rows, timer.summary(pacer.skipped), windows, rt)
 
     # ------------------------------------------------------------------ the cycle's steps
     def _supervise(self, st: RobotState, t_wake: float, lateness: float) -> None:
         """The supervisor's look at this cycle's state and timing (raises SafetyStop to end the
-        trial); the estimator is checked once this cycle's measurements are in (check_estimator)."""
-        self.supervisor.check(st, self.robot.lost_drives(t_wake))
-        self.supervisor.check_timing(lateness, self.cfg.period_s, st.t)
+        trial, or diverts the trial to a retract); the estimator is checked once this cycle's
+        measurements are in (:meth:`_check_estimator`)."""
+        try:
+            self.supervisor.check(st, self.robot.lost_drives(t_wake))
+            self.supervisor.check_timing(lateness, self.cfg.period_s, st.t)
+        except SafetyStop as exc:
+            self._retract_or_raise(exc, st.t, st)
+
+    def _check_estimator(self, dekf: DualEKF, t: float, st: RobotState) -> None:
+        try:
+            self.supervisor.check_estimator(dekf, t)
+        except SafetyStop as exc:
+            self._retract_or_raise(exc, t, st)
+
+    # ------------------------------------------------------------------ the retract reaction
+    def _retract_or_raise(self, exc: SafetyStop | ActionError, t: float, st: RobotState) -> None:
+        """A stop whose reaction is ``retract`` (an ActionError: the ``action`` condition's): the
+        running action is cut short and the retract runs instead, from this cycle on. Any other
+        stop, or a stop during the retract, is raised on (a quick stop)."""
+        if isinstance(exc, ActionError):
+            if self.supervisor.reactions["action"] != RETRACT or self.retract is not None:
+                raise exc
+            why = f"ActionError: {exc}"
+            condition = "action"
+        else:
+            if exc.reaction != RETRACT or self.retract is not None:
+                raise exc
+            why, condition = f"SafetyStop: {exc}", exc.condition
+        self.fault, self.reaction = condition, RETRACT
+        self.ctx.event(t, "supervisor", why)  # the stop, as for a quick stop; then the retract's own events
+        self.retract = Retract(self.cfg.safety, why)
+        self.supervisor.retracting = True
+        self._seq.divert(self.retract, t)
+
+    def _stopped(self, exc: BaseException | None) -> str:
+        """The reason of a trial that stopped on ``exc`` (None: Ctrl-C); the condition and the
+        reaction used are set. A stop during a retract ends it: the trial quick-stops, and the
+        reason names the fault that started the retract first."""
+        what = "interrupted (Ctrl-C)" if exc is None else f"{type(exc).__name__}: {exc}"
+        if self.retract is None:
+            if exc is not None:
+                self.fault = getattr(exc, "condition", "action")
+                self.reaction = QUICK_STOP
+            return what
+        self.reaction = f"{RETRACT}→{QUICK_STOP}"
+        return f"{self.retract.why}; the retract failed: {what}"
+
+    def _retract_outcome(self, rows: list[tuple[float, ...]]) -> str:
+        """How far the retract went and with what force, from the record of its last cycle."""
+        r = self.retract
+        assert r is not None
+        i_x, i_f = INDEX["x_n"], INDEX["f_n"]
+        last = rows[-1]
+        return (
+            f"x⊥ {r.x_start:.4f} → {last[i_x]:.4f} m (moved {r.x_start - last[i_x]:.4f} m), "
+            f"f⊥ = {last[i_f]:.3f} N, {last[0] - r.t0:.3f} s"
+        )
 
     def _estimates(
         self, dekf: DualEKF, st: RobotState

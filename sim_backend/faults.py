@@ -214,6 +214,17 @@ class _Drop:
     left: int = 0
 
 
+@dataclass(frozen=True)
+class AtStop:
+    """The emulated robot at the moment the trial stopped (:meth:`FaultInjector.note_stop`)."""
+
+    cycle: int  # SYNCs since armed
+    torque_nm: tuple[float, ...]  # what each drive applies (zero unless OPERATION ENABLED)
+    states: tuple[DriveState, ...]
+    x_normal: float  # the plant's finger position (m) and contact force (N)
+    f_normal: float
+
+
 @dataclass
 class FaultInjector:
     """Applies ``faults`` to ``emulator`` (installs itself as ``emulator.faults`` and on its bus)."""
@@ -239,6 +250,7 @@ class FaultInjector:
     last_master_hb: tuple[float, int] | None = None
     consumer_trip: tuple[float, int] | None = None
     _trips0: int | None = None
+    at_stop: AtStop | None = None  # the emulated robot when the trial returned, before the shutdown
 
     def __post_init__(self) -> None:
         emu = self.emulator
@@ -372,6 +384,18 @@ class FaultInjector:
             self.consumer_trip = (time.monotonic(), self.cycles)
         if self.safe_cycle is None and self.log and safe_now(self.emulator.drives):
             self.safe_cycle = self.cycles
+
+    def note_stop(self) -> None:
+        """The trial returned (its zero torque and the SYNC that applies it sent), the shutdown
+        not begun: what each drive applies and is, and where the finger is, now."""
+        emu = self.emulator
+        self.at_stop = AtStop(
+            cycle=self.cycles,
+            torque_nm=tuple(d.torque_command_nm for d in emu.drives),
+            states=tuple(d.state for d in emu.drives),
+            x_normal=emu.plant.x_normal,
+            f_normal=emu.plant.f_normal,
+        )
 
     def master_send(self) -> None:
         """Called for each frame the master sends on the inline bus: a bus-off fails it."""

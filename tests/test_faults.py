@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hman_driver.cia402 import DriveState
@@ -115,3 +116,118 @@ def test_the_drives_stop_at_their_configured_master_heartbeat_timeout(tmp_path: 
     period = 1.0 / load_config().loop.rate_hz
     assert timeout <= waited <= timeout + d.master_heartbeat_ms * 1e-3 + period, waited
     assert row.detected and row.condition == "emcy" and row.safe_cycles == 0
+
+
+# ------------------------------------------------------------------ the retract reaction
+#: the sponge 8 mm from home, a 3 N force limit (the indentation presses up to 8 N) that retracts
+RETRACT_ON_FORCE = {
+    "plant": {"surface_distance_m": 0.008},
+    "actions": {"indentation": {"duration_s": 2.0}},
+    "safety": {"max_normal_force_n": 3.0, "reactions": {"force_normal": "retract"}},
+}
+
+
+def retract_trial(monkeypatch: pytest.MonkeyPatch | None = None, second_fault_after: int | None = None):  # type: ignore[no-untyped-def]
+    """A force-limit trip with reaction retract on the inline emulator, flat out. Returns the
+    trial, its result, the emulator, what the emulated robot was when ``Trial.run`` returned
+    (before any shutdown: (state, applied torque) per drive, x⊥ and f⊥ of the plant) and the
+    drives' states after the shutdown. ``second_fault_after``: that many retract cycles in,
+    drive 1 faults (EMCY 0x2310 and FAULT, as an over-current would)."""
+    from hman_driver.config import load_config
+    from hman_driver.robot import HMan
+    from realtime import trial as trial_mod
+    from sim_backend import inline_emulator
+
+    cfg = load_config(overrides=RETRACT_ON_FORCE)
+    bus, emu = inline_emulator(cfg, "sponge", seed=0)
+    if second_fault_after is not None and monkeypatch is not None:
+        class FaultingRetract(trial_mod.Retract):
+            steps = 0
+
+            def step(self, t, st, ctx):  # type: ignore[no-untyped-def]
+                FaultingRetract.steps += 1
+                if FaultingRetract.steps == second_fault_after:
+                    emu.inject_drive_fault(cfg.drives.nodes[0].node_id)
+                return super().step(t, st, ctx)
+
+        monkeypatch.setattr(trial_mod, "Retract", FaultingRetract)
+    robot = HMan(cfg, bus=bus)
+    try:
+        robot.setup()
+        tr = trial_mod.Trial(robot, cfg, ["indentation"], pace="flat-out")
+        result = tr.run()
+        at_return = (
+            [(d.state, d.torque_command_nm) for d in emu.drives],
+            emu.plant.x_normal,
+            emu.plant.f_normal,
+        )
+    finally:
+        robot.shutdown()
+        bus.shutdown()
+    emu.poll()  # the drives finish their quick stop
+    return tr, result, emu, at_return, [d.state for d in emu.drives], cfg
+
+
+def test_a_force_limit_trip_with_retract_ends_off_the_surface_before_the_drives_are_disabled() -> None:
+    tr, result, emu, (drives, x_plant, f_plant), after, cfg = retract_trial()
+    s = cfg.safety
+    assert tr.fault == "force_normal" and tr.reaction == "retract", (tr.fault, tr.reaction, result.reason)
+    assert result.status == "aborted" and result.reason.startswith("SafetyStop: normal force")
+    r = tr.retract
+    assert r is not None and r.x_start > 0.008  # it tripped pressing into the sponge (surface at 8 mm)
+    # when the trial returned: off the surface (the plant's own contact force and surface), a
+    # clearance from it, moved back at least the clearance; the drives still enabled (the
+    # retract needed them) but with zero torque applied
+    assert f_plant == 0.0, f_plant
+    assert x_plant <= emu.surface.x0_m - 0.8 * s.retract_clearance_m, (x_plant, emu.surface.x0_m)
+    assert x_plant <= r.x_start - s.retract_clearance_m, (x_plant, r.x_start)
+    for state, torque in drives:
+        assert state is DriveState.OPERATION_ENABLED
+        assert torque == 0.0
+    # the retract's cycles: force-limited command, no push beyond where it started
+    series = result.series
+    sel = series["action"] == len(tr.names)  # the retract's rows: past the trial's sequence
+    assert sel.sum() > 10
+    assert np.abs(series["u_n"][sel]).max() <= s.retract_max_force_n + 1e-9
+    assert series["f_n"][sel].max() <= 1.05 * s.max_normal_force_n  # a little momentum, no push
+    assert (series["t"][sel][-1] - series["t"][sel][0]) < s.retract_timeout_s
+    # the record: the stop, the retract's phases, its outcome
+    supervisor = [w for _, src, w in result.events if src == "supervisor"]
+    assert supervisor[0] == result.reason
+    assert supervisor[-1].startswith("retract done: x⊥ ")
+    assert any(a == "retract" and w.startswith("contact lost at x⊥ = ") for _, a, w in result.events)
+    for state in after:  # then the shutdown's quick stop and disable voltage
+        assert state is DriveState.SWITCH_ON_DISABLED
+
+
+def test_a_retract_interrupted_by_a_second_fault_quick_stops(monkeypatch: pytest.MonkeyPatch) -> None:
+    tr, result, _emu, (drives, _x, _f), after, _cfg = retract_trial(monkeypatch, second_fault_after=20)
+    assert tr.fault == "force_normal" and tr.reaction == "retract→quick_stop", (tr.reaction, result.reason)
+    assert result.reason.startswith("SafetyStop: normal force")
+    assert "; the retract failed: SafetyStop: " in result.reason and "EMCY" in result.reason
+    series = result.series
+    n_retract = int((series["action"] == len(tr.names)).sum())
+    assert 20 <= n_retract <= 20 + 3  # stopped within the supervisor's few cycles of the fault
+    for _state, torque in drives:  # the stop leaves zero torque applied, also on the faulted drive
+        assert torque == 0.0
+    assert after[0] is DriveState.FAULT and after[1] is DriveState.SWITCH_ON_DISABLED
+
+
+def test_retract_is_refused_for_a_condition_that_needs_the_drives_or_the_sensor(tmp_path: Path) -> None:
+    from hman_driver.config import ConfigError, load_config
+
+    for condition in ("heartbeat_lost", "missed_cycles", "emcy", "bus_off", "sensor_fault"):
+        with pytest.raises(ConfigError) as exc:
+            load_config(overrides={"safety": {"reactions": {condition: "retract"}}})
+        assert exc.value.key == f"safety.reactions.{condition}"
+        assert "expected one of quick_stop (a retract needs working drives and force sensor" in str(exc.value)
+    with pytest.raises(ConfigError) as exc:
+        load_config(overrides={"safety": {"reactions": {"force_limit": "retract"}}})
+    assert exc.value.key == "safety.reactions.force_limit" and "force_normal" in str(exc.value)
+    with pytest.raises(ConfigError) as exc:  # 5 mm at 2 mm/s takes 2.5 s + the ramp
+        load_config(
+            overrides={"safety": {"reactions": {"workspace": "retract"}, "retract_speed_m_per_s": 0.002}}
+        )
+    assert exc.value.key == "safety.retract_timeout_s" and "= 2.52 s" in str(exc.value)
+    cfg = load_config(overrides={"safety": {"reactions": {"workspace": "retract", "estimator": "retract"}}})
+    assert cfg.safety.reaction("workspace") == "retract" and cfg.safety.reaction("speed") == "quick_stop"

@@ -145,6 +145,10 @@ BOUNDS: dict[str, Bound] = {
     "safety.max_error_frames": within(0, 1_000_000, "frames"),
     "safety.max_torque_error_nm": positive("N·m"),
     "safety.max_torque_error_cycles": within(1, 1_000_000, "cycles"),
+    "safety.retract_clearance_m": Bound(0.0, 0.1, open_low=True, expected="a distance in metres in (0, 0.1]"),
+    "safety.retract_speed_m_per_s": positive("m/s"),
+    "safety.retract_max_force_n": positive("N"),
+    "safety.retract_timeout_s": Bound(0.0, 10.0, open_low=True, expected="seconds in (0, 10]"),
 }
 
 _INDEX = re.compile(r"\[\d+\]")
@@ -204,6 +208,52 @@ def check_config(cfg: HManConfig) -> None:
             "actions.indentation.min_force_n", ind.min_force_n, f"below max_force_n = {ind.max_force_n:g} N"
         )
     _check_pdos(cfg)
+    _check_reactions(cfg)
+
+
+#: the retract reaches its speed over this (s): a step in the reference would jolt the finger
+RETRACT_ACCEL_S = 0.05
+
+
+def retract_move_s(clearance_m: float, speed_m_per_s: float) -> float:
+    """How long the retract's reference takes to go ``clearance_m`` back (its speed reached over
+    :data:`RETRACT_ACCEL_S`)."""
+    return clearance_m / speed_m_per_s + 0.5 * RETRACT_ACCEL_S
+
+
+def _check_reactions(cfg: HManConfig) -> None:
+    """Each configured reaction one its condition may have; the retract's move within its
+    timeout and below the speed limit (a retract that trips the speed check would quick-stop)."""
+    from .reactions import CONDITIONS, RETRACT, reaction_problem
+
+    s = cfg.safety
+    for condition, reaction in s.reactions.items():
+        problem = reaction_problem(condition, reaction)
+        if problem:
+            raise BoundError(f"safety.reactions.{condition}", reaction, problem)
+    given = s.reactions.get("estimator", s.estimator_reaction)
+    if given != s.estimator_reaction and s.estimator_reaction != CONDITIONS["estimator"].default:
+        raise BoundError(
+            "safety.reactions.estimator",
+            s.reactions["estimator"],
+            f"the same as safety.estimator_reaction = {s.estimator_reaction!r} (the same setting twice)",
+        )
+    retracts = [c for c in (*s.reactions, "estimator") if s.reaction(c) == RETRACT]
+    if not retracts:
+        return
+    if s.retract_speed_m_per_s >= s.max_speed_m_per_s:
+        raise BoundError(
+            "safety.retract_speed_m_per_s",
+            s.retract_speed_m_per_s,
+            f"below safety.max_speed_m_per_s = {s.max_speed_m_per_s:g} (the retract must not trip the speed check)",
+        )
+    move = retract_move_s(s.retract_clearance_m, s.retract_speed_m_per_s)
+    if s.retract_timeout_s <= move:
+        raise BoundError(
+            "safety.retract_timeout_s",
+            s.retract_timeout_s,
+            f"more than the retract's move: retract_clearance_m / retract_speed_m_per_s + {RETRACT_ACCEL_S / 2:g} s = {move:.3g} s",
+        )
 
 
 def _check_pdos(cfg: HManConfig) -> None:

@@ -6,6 +6,7 @@ The YAML files under ``config/`` map one-to-one onto these dataclasses; see
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -396,7 +397,26 @@ class SafetyConfig:
     max_error_frames: int = 100  # CAN error frames in a trial before a stop (error-passive, bus-off: at once)
     max_torque_error_nm: float = 0.02  # |torque actual 0x6077 − torque sent| beyond this ...
     max_torque_error_cycles: int = 20  # ... for this many consecutive cycles: the drive ignores its command
-    estimator_reaction: Literal["quick_stop", "hold", "warn"] = "quick_stop"  # when the DEKF diverges
+    estimator_reaction: Literal["quick_stop", "retract", "hold", "warn"] = "quick_stop"  # when the DEKF diverges
+    # condition → reaction, over the defaults of hman_driver.config.reactions.CONDITIONS (which
+    # also says which reactions each condition may have); estimator_reaction is reactions.estimator
+    reactions: Mapping[str, Literal["quick_stop", "retract", "hold", "warn"]] = field(default_factory=dict)
+    # the retract (reaction "retract"): back along −⊥ by the clearance, from the position at the
+    # stop (or from the surface found, when that is nearer home), never past the workspace
+    retract_clearance_m: float = 0.005
+    retract_speed_m_per_s: float = 0.02  # the reference's peak speed
+    retract_max_force_n: float = 5.0  # |u| per axis during the retract (the command's saturation)
+    retract_timeout_s: float = 2.0  # the retract gives up (quick stop) after this
+
+    def reaction(self, condition: str) -> str:
+        """The reaction configured for ``condition`` (its default where none is)."""
+        from .reactions import CONDITIONS
+
+        if condition in self.reactions:
+            return self.reactions[condition]
+        if condition == "estimator":
+            return self.estimator_reaction
+        return CONDITIONS[condition].default
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,8 @@ class Setpoint:
     # object position control has no authority (KP·1 µm = 1 mN), a force command has.
     force_normal: float | None = None
     force_damping: float | None = None  # c of force mode; None = the controller's KD⊥
+    force_limit: float | None = None  # |u| per axis at most this (N; None: the controller's M)
+    feed_forward: bool = True  # False: no ι (a retract must not push into the object)
 
 
 @dataclass

@@ -48,6 +48,16 @@ class Sequencer:
         self._started = False
         return self.actions[self.index]
 
+    def divert(self, action: Action, t: float) -> None:
+        """The running action is cut short at ``t`` and ``action`` runs instead, as the last
+        one (its ``index`` is past the trial's sequence: a stop's reaction, not an action of it)."""
+        w = self.windows.get(self.current.name)
+        if w is not None:
+            w[1] = t
+        self.actions.append(action)
+        self.index = len(self.actions) - 1
+        self._started = False
+
     def close(self, t_last: float | None) -> dict[str, tuple[float, float]]:
         """The windows once the trial stopped at ``t_last`` (the last recorded cycle's time, None
         if none was): an action cut short ends there."""

@@ -295,6 +295,7 @@ class TrialRun:
     prediction: str = ""  # with a model: the predicted object, posterior and runner-up (one line)
     fault: str = ""  # the supervisor condition that stopped the trial ("" if none did)
     injector: Any = None  # sim_backend.faults.FaultInjector with --fault (the emulator is its .emulator)
+    reaction: str = ""  # the reaction used: quick_stop, retract, retract→quick_stop ("" if none)
 
     @property
     def exit_code(self) -> int:
@@ -390,6 +391,8 @@ def run_trial(
                     injector.arm()  # @T counts from the trial's first SYNC
                 result = trial.run()
                 wall = time.perf_counter() - t0
+                if injector is not None:
+                    injector.note_stop()  # the emulated robot as the trial left it, before the shutdown
                 prediction = predict_event(model, result, trial.ctx.events) if model is not None else ""
                 if sig["terminated"] and result.reason.startswith("interrupted"):
                     result.reason = "interrupted (SIGTERM)"
@@ -398,7 +401,8 @@ def run_trial(
             # the robot is shut down first; then the recording is closed
             if recorder is not None:
                 rec_report = recorder.finish(result)
-    return TrialRun(result, wall, rec_report, path, emulated_truth(tgt), prediction, trial.fault, injector)
+    truth = emulated_truth(tgt)
+    return TrialRun(result, wall, rec_report, path, truth, prediction, trial.fault, injector, trial.reaction)
 
 
 @contextlib.contextmanager
