@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 from hman_driver.cia402 import DriveState
+from hman_driver.config.reactions import STOPPING
 from realtime import fault_matrix
+from realtime.supervisor import REACTIONS
 from sim_backend.faults import KINDS, FaultSpecError, parse_fault
 
 
@@ -70,25 +72,35 @@ def test_the_matrix_covers_every_kind() -> None:
     assert kinds == set(KINDS)
 
 
-#: the kinds the supervisor cannot see yet (none)
-NOT_DETECTED: set[str] = set()
+#: kinds after which the faulted drive no longer takes its RPDOs (NMT PRE-OPERATIONAL, or deaf to
+#: them): the loop's zero-torque RPDO cannot reach it and it keeps its last torque until the
+#: shutdown's SDO quick stop and disable (checked below, after the shutdown)
+PDO_DEAF = {"leave-operational", "ignore-torque"}
+MATRIX_ROWS = [(spec, None) for spec in fault_matrix.MATRIX_FAULTS] + list(fault_matrix.RETRACT_ROWS.items())
 
 
-@pytest.mark.parametrize("spec", fault_matrix.MATRIX_FAULTS)
-def test_every_fault_ends_safe_with_nothing_lost(spec: str, tmp_path: Path) -> None:
-    row, emu, rec = fault_matrix.run_fault(spec, workdir=tmp_path)
+@pytest.mark.parametrize(("spec", "reactions"), MATRIX_ROWS)
+def test_every_fault_ends_safe_with_nothing_lost(spec: str, reactions: dict[str, str] | None, tmp_path: Path) -> None:
+    row, emu, rec = fault_matrix.run_fault(spec, workdir=tmp_path, reactions=reactions)
     kind = spec.partition(":")[0]
     assert rec is not None and row.samples_lost == 0, row
-    for d in emu.drives:  # whatever happened, the run ended with every drive powerless
+    # the moment the trial returned, before the shutdown: zero torque applied by every drive
+    # (the zero RPDO and the SYNC that applies it), whatever the drive's state
+    at_stop = emu.faults.at_stop
+    assert at_stop is not None
+    for i, torque in enumerate(at_stop.torque_nm):
+        if kind in PDO_DEAF and i == 0:  # the faulted drive (the first) hears no RPDO: see PDO_DEAF
+            continue
+        assert torque == 0.0, (spec, at_stop)
+    for d in emu.drives:  # after the shutdown: every drive powerless
         assert d.state in (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT), (spec, d.node_id, d.state)
         assert d.torque_command_nm == 0.0
         assert d.nmt_state == "PRE-OPERATIONAL"
-    if kind in NOT_DETECTED:
-        assert not row.detected, row
-        return
     assert row.detected, row
     assert row.condition == KINDS[kind].condition, row
-    if row.reaction == "quick_stop":
+    expected = (reactions or {}).get(row.condition, REACTIONS[row.condition])
+    assert row.reaction == expected, row  # the reaction actually used: a retract came through
+    if row.reaction in STOPPING:
         assert row.safe_cycles is not None and row.safe_cycles <= fault_matrix.SAFE_WITHIN_CYCLES, row
         assert row.exit_code == 1, row
         assert rec.status is not None and rec.status["status"] == "aborted"
@@ -98,6 +110,11 @@ def test_every_fault_ends_safe_with_nothing_lost(spec: str, tmp_path: Path) -> N
     else:  # a warning, recorded; the trial goes on to its end
         assert row.exit_code == 0, row
         assert any(e["what"].startswith(f"warning ({row.condition})") for e in rec.events)
+    if row.reaction == "retract":  # its outcome is recorded, and it ended off the object
+        assert row.retract_cycles is not None and row.retract_cycles > 0
+        assert any(e["source"] == "supervisor" and e["what"].startswith("retract done: ") for e in rec.events)
+        # off the object as far as the sensor tells (the collapsed surface still touches at 0.1 N)
+        assert at_stop.f_normal < 0.3, at_stop  # actions.surface_search.force_threshold_n
 
 
 def test_the_drives_stop_at_their_configured_master_heartbeat_timeout(tmp_path: Path) -> None:
