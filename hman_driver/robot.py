@@ -141,6 +141,9 @@ class HMan:
         self.emcy_log: list = []  # every decoded hman_driver.emcy.Emcy, in arrival order (the supervisor's)
         self.can_errors: list[str] = []  # each error frame's class (codecs.can_error.classify)
         self.torque_sent: tuple[float, float] = (0.0, 0.0)  # N·m in the last RPDOs, after quantising and clipping
+        #: the time the drives' heartbeats are judged on (heartbeat_timeout_s); a flat-out run on
+        #: the built-in emulator gives it the emulator's lockstep time (sim_backend.Emulator.lockstep)
+        self.clock: Callable[[], float] = time.perf_counter
         self._own_bus = bus is None
         self.bus = bus or open_bus(
             self.cfg.can, master_receive_ids(self.cfg), interface=interface, channel=channel
@@ -440,7 +443,7 @@ class HMan:
                 if len(data) != 1:
                     self._bad_length(cid, len(data), 1, role.what)
                 elif hasattr(self, "heartbeat"):
-                    self.heartbeat.feed(cid, data, now)
+                    self.heartbeat.feed(cid, data, self.clock())
 
             return heartbeat
         if role.kind == EMCY:
@@ -571,14 +574,15 @@ class HMan:
                 self._handle(msg, now)
                 n += 1
         if hasattr(self, "heartbeat"):
-            self.heartbeat.resume(time.perf_counter())
+            self.heartbeat.resume(self.clock())
         return n
 
     def lost_drives(self, now: float | None = None) -> list[int]:
-        """Node ids whose heartbeat is overdue (checked by the loop every cycle)."""
+        """Node ids whose heartbeat is overdue at ``now`` (default: :attr:`clock` now; checked
+        by the loop every cycle)."""
         if not hasattr(self, "heartbeat"):
             return []
-        return self.heartbeat.check(time.perf_counter() if now is None else now)
+        return self.heartbeat.check(self.clock() if now is None else now)
 
     def drive_states(self) -> list[DriveState]:
         return [decode_state(v["statusword"]) for v in self._values]

@@ -57,7 +57,11 @@ class Row:
     samples_lost: int
     exit_code: int
     retract_cycles: int | None = None  # a retract: its cycles (safe_cycles then counts from its end)
-    note: str = ""  # e.g. the heartbeat rows' timeout in cycles
+    #: the heartbeat rows, in cycles of the emulator's time: the configured timeout, and from the
+    #: last heartbeat heard to the reaction (the master's stop; the drives' consumer timeout)
+    timeout_cycles: int | None = None
+    waited_cycles: int | None = None
+    note: str = ""
 
 
 def run_row(
@@ -142,6 +146,7 @@ def run_fault(
     recorded = 0 if rec is None else len(rec)
     drives = inj.emulator.drives
     final = ", ".join(f"{d.node_id}:{d.state.name}/{d.nmt_state}" for d in drives)
+    timeout_cycles, waited, note = heartbeat_timing(name, cfg, inj, detect)
     row = Row(
         fault=spec,
         detected=detected,
@@ -153,8 +158,38 @@ def run_fault(
         samples_lost=max(0, len(result.series) - recorded),
         exit_code=done.exit_code,
         retract_cycles=retract_cycles,
+        timeout_cycles=timeout_cycles,
+        waited_cycles=waited,
+        note=note,
     )
     return row, inj.emulator, rec
+
+
+def heartbeat_timing(kind: str, cfg: Any, inj: Any, detect: int | None) -> tuple[int | None, int | None, str]:
+    """The heartbeat rows against their configured timeouts, in SYNCs of the emulator's time
+    (a flat-out ``hman run`` puts both sides' heartbeats on it: ``Emulator.lockstep``):
+    drive-heartbeat, the master's ``drives.heartbeat_timeout_s`` from the faulted drive's last
+    heartbeat to the stop; master-hang, the drives' ``master_heartbeat_timeout_ms`` from the
+    last master heartbeat they heard to their consumer timeout."""
+    period, d = cfg.period_s, cfg.drives
+    if kind == "drive-heartbeat" and detect is not None:
+        node = inj.faults[0].args.get("node") or d.nodes[0].node_id
+        last = inj.heartbeat_sent.get(node)
+        if last is None:
+            return None, None, "no heartbeat of the drive heard"
+        timeout_s, key = d.heartbeat_timeout_s, "drives.heartbeat_timeout_s"
+        waited = detect - last
+    elif kind == "master-hang" and inj.last_master_hb is not None and inj.consumer_trip is not None:
+        timeout_s, key = d.master_heartbeat_timeout_ms * 1e-3, "drives.master_heartbeat_timeout_ms"
+        waited = inj.consumer_trip[1] - inj.last_master_hb[1]
+    else:
+        return None, None, ""
+    n = round(timeout_s / period)
+    note = (
+        f"{key} {timeout_s * 1e3:g} ms = {n} cycles; {waited} cycles from the last heartbeat heard to "
+        f"the {'stop' if kind == 'drive-heartbeat' else 'drives consumer timeout'}"
+    )
+    return n, waited, note
 
 
 def run_matrix(specs: tuple[str, ...] = MATRIX_FAULTS, *, config: str | None = None) -> list[Row]:

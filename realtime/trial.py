@@ -199,7 +199,7 @@ class Trial:
         trial, or diverts the trial to a retract); the estimator is checked once this cycle's
         measurements are in (:meth:`_check_estimator`)."""
         try:
-            self.supervisor.check(st, self.robot.lost_drives(t_wake))
+            self.supervisor.check(st, self.robot.lost_drives())  # on the robot's clock (HMan.clock)
             self.supervisor.check_timing(lateness, self.cfg.period_s, st.t)
         except SafetyStop as exc:
             self._retract_or_raise(exc, st.t, st)

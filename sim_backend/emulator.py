@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +30,22 @@ from .objects import sample_surface
 from .physics import Plant, SurfaceParams
 
 log = logging.getLogger(__name__)
+
+
+class LockstepClock:
+    """The emulator's time in seconds on the monotonic clock's scale: the monotonic time when it
+    was made, plus one period for every SYNC since (``Emulator.sim_time``). Continuous with the
+    wall clock at the switch, and it never runs backwards."""
+
+    __slots__ = ("_emu", "_s0", "_t0")
+
+    def __init__(self, emulator: Emulator) -> None:
+        self._emu = emulator
+        self._t0 = time.monotonic()
+        self._s0 = emulator.sim_time
+
+    def __call__(self) -> float:
+        return self._t0 + (self._emu.sim_time - self._s0)
 
 
 @dataclass
@@ -91,6 +108,8 @@ class Emulator:
         self._canopen_ids = {0x000} | {0x600 + n.node_id for n in cfg.drives.nodes}
         self._booted = False
         self.faults = None  # a sim_backend.faults.FaultInjector installs itself here
+        #: the time heartbeats, consumer timeouts and boot delays run on (:meth:`lockstep`)
+        self.clock: Callable[[], float] = time.monotonic
         self._stop = threading.Event()
         self._started = threading.Event()
         self._thread: threading.Thread | None = None
@@ -184,8 +203,8 @@ class Emulator:
         self.drives[1].set_feedback(q2, w2, t2)
 
     def poll(self, now: float | None = None) -> None:
-        """Send what is due by time rather than by frame (heartbeats)."""
-        now = time.monotonic() if now is None else now
+        """Send what is due by time rather than by frame (heartbeats); ``now`` on :attr:`clock`."""
+        now = self.clock() if now is None else now
         with self._lock:
             for d in self.drives:
                 d.poll(now)
@@ -244,6 +263,18 @@ class Emulator:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    def lockstep(self) -> LockstepClock:
+        """From now on the time-driven frames (heartbeats both ways, the drives' consumer
+        timeouts) run on the emulator's time: one period per SYNC, as on the robot at its rate,
+        instead of the wall clock, which a flat-out run outpaces. Give the master the same clock
+        (``HMan.clock``) so that it judges the drives' heartbeats on it too. For the inline bus
+        (a threaded emulator keeps its wall-clock thread)."""
+        clock = LockstepClock(self)
+        self.clock = clock
+        for d in self.drives:
+            d.clock = clock
+        return clock
 
     # ------------------------------------------------------------------ fault injection
     def inject_drive_fault(self, node_id: int, error_code: int = 0x2310) -> None:

@@ -18,7 +18,6 @@ import collections
 import dataclasses
 import errno
 import random
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -111,7 +110,9 @@ KINDS: dict[str, FaultKind] = {
             "sensor_fault",
         ),
         FaultKind("drive-heartbeat", "a drive stops its heartbeat", (NODE,), "heartbeat_lost"),
-        FaultKind("leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "nmt_state"),
+        # its TPDOs stop at once (PRE-OPERATIONAL: no PDOs), max_missed_cycles later the loop stops;
+        # the heartbeat saying PRE-OPERATIONAL comes at the drive's next period (up to 20 ms later)
+        FaultKind("leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "missed_cycles"),
         FaultKind(
             "drive-fault",
             "a drive faults with an EMCY",
@@ -245,12 +246,13 @@ class FaultInjector:
     _error_p: float = 0.0
     _send_fail: int = 0  # the master's next sends that fail (bus-off)
     safe_cycle: int | None = None  # the SYNC by which, after a fault, no drive was OPERATION ENABLED
-    #: master-hang: (monotonic s, SYNC) of the last master heartbeat the drives heard, and of the
-    #: first drive's heartbeat-consumer timeout after it (the drives' watch runs on their clock)
+    #: master-hang: (s on the emulator's clock, SYNC) of the last master heartbeat the drives
+    #: heard, and of the first drive's heartbeat-consumer timeout after it
     last_master_hb: tuple[float, int] | None = None
     consumer_trip: tuple[float, int] | None = None
     _trips0: int | None = None
     at_stop: AtStop | None = None  # the emulated robot when the trial returned, before the shutdown
+    heartbeat_sent: dict[int, int] = field(default_factory=dict)  # node → SYNC of its last heartbeat
 
     def __post_init__(self) -> None:
         emu = self.emulator
@@ -345,6 +347,8 @@ class FaultInjector:
     # ------------------------------------------------------------------ the frames
     def _send_out(self, msg: can.Message, timeout: float | None = None) -> None:
         cid = msg.arbitration_id
+        if 0x701 <= cid <= 0x77F:  # a drive's heartbeat (CiA 301: 0x700 + node)
+            self.heartbeat_sent[cid - 0x700] = self.cycles
         for d in self._drops:
             if cid in d.ids:
                 if d.left > 0:
@@ -369,7 +373,7 @@ class FaultInjector:
         if cid in self._ignore_rx:
             return False
         if cid == self._master_hb_id:
-            self.last_master_hb = (time.monotonic(), self.cycles)
+            self.last_master_hb = (self.emulator.clock(), self.cycles)
         return True
 
     def note_safe(self) -> None:
@@ -381,7 +385,7 @@ class FaultInjector:
             and self.consumer_trip is None
             and sum(d.consumer_timeouts for d in drives) > self._trips0
         ):
-            self.consumer_trip = (time.monotonic(), self.cycles)
+            self.consumer_trip = (self.emulator.clock(), self.cycles)
         if self.safe_cycle is None and self.log and safe_now(self.emulator.drives):
             self.safe_cycle = self.cycles
 

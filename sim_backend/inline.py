@@ -73,6 +73,12 @@ class InlineBus(can.BusABC):
     def attach(self, emulator: Any) -> None:
         self.emulator = emulator
 
+    def clock(self) -> float:
+        """The time of the time-driven frames: the emulator's clock (``Emulator.lockstep``), else
+        the wall clock."""
+        emulator = self.emulator
+        return time.monotonic() if emulator is None else emulator.clock()
+
     def shutdown(self) -> None:
         self.emulator_end.shutdown()
         super().shutdown()
@@ -114,7 +120,7 @@ class InlineBus(can.BusABC):
         loop's last look at the queue every cycle) is one pass of that path, as python-can's
         ``recv`` would make it, without its bookkeeping."""
         rx = self._rx
-        if rx and time.monotonic() < self._next_poll:
+        if rx and self.clock() < self._next_poll:
             return rx.popleft()
         if timeout == 0.0:
             return self._recv_internal(0.0)[0]
@@ -146,18 +152,19 @@ class InlineBus(can.BusABC):
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         rx = self._rx
-        now = time.monotonic()
+        clock = self.clock
+        now = clock()
         if now >= self._next_poll and self.emulator is not None:
-            # Heartbeats are due by wall-clock time, also while frames keep arriving (flat out).
+            # Heartbeats are due by their clock's time, also while frames keep arriving (flat out).
             self._next_poll = now + 0.001
             self._poll(now)
         if not rx and self.emulator is not None:
             # Nothing queued: only time-driven frames (heartbeats) can still come; let the
-            # emulator produce them while waiting out the timeout.
+            # emulator produce them while waiting out the timeout (a wall-clock wait).
             deadline = None if timeout is None else time.monotonic() + timeout
             while True:
+                self._poll(clock())
                 now = time.monotonic()
-                self._poll(now)
                 if rx or (deadline is not None and now >= deadline):
                     break
                 wait = 0.001 if deadline is None else max(0.0, min(0.001, deadline - now))

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from hman_driver.cia402 import DriveState
+from hman_driver.config import load_config
 from hman_driver.config.reactions import STOPPING
 from realtime import fault_matrix
 from realtime.supervisor import REACTIONS
@@ -76,6 +77,7 @@ def test_the_matrix_covers_every_kind() -> None:
 #: them): the loop's zero-torque RPDO cannot reach it and it keeps its last torque until the
 #: shutdown's SDO quick stop and disable (checked below, after the shutdown)
 PDO_DEAF = {"leave-operational", "ignore-torque"}
+CFG = load_config()
 MATRIX_ROWS = [(spec, None) for spec in fault_matrix.MATRIX_FAULTS] + list(fault_matrix.RETRACT_ROWS.items())
 
 
@@ -117,22 +119,33 @@ def test_every_fault_ends_safe_with_nothing_lost(spec: str, reactions: dict[str,
         assert at_stop.f_normal < 0.3, at_stop  # actions.surface_search.force_threshold_n
 
 
-def test_the_drives_stop_at_their_configured_master_heartbeat_timeout(tmp_path: Path) -> None:
-    """master-hang inside a real trial: from the last master heartbeat a drive heard to its
-    heartbeat-consumer timeout (quick stop, EMCY 0x8130) is drives.master_heartbeat_timeout_ms,
-    measured on the drives' own clock — not a multiple of it: at least the timeout, at most one
-    master heartbeat period (the phase of the last one) plus one cycle more."""
-    from hman_driver.config import load_config
-
-    d = load_config().drives
-    row, emu, _ = fault_matrix.run_fault("master-hang", workdir=tmp_path)
-    inj = emu.faults
-    assert inj.last_master_hb is not None and inj.consumer_trip is not None
-    waited = inj.consumer_trip[0] - inj.last_master_hb[0]
-    timeout = d.master_heartbeat_timeout_ms * 1e-3
-    period = 1.0 / load_config().loop.rate_hz
-    assert timeout <= waited <= timeout + d.master_heartbeat_ms * 1e-3 + period, waited
-    assert row.detected and row.condition == "emcy" and row.safe_cycles == 0
+@pytest.mark.parametrize(
+    ("spec", "timeout_ms", "period_ms"),
+    [
+        # the master's watch of a drive (drives.heartbeat_timeout_s) against that drive's heartbeat
+        # period (heartbeat_producer_ms); node 2 too: it is polled after node 1 in each cycle
+        ("drive-heartbeat", CFG.drives.heartbeat_timeout_s * 1e3, CFG.drives.heartbeat_producer_ms),
+        ("drive-heartbeat:node=2", CFG.drives.heartbeat_timeout_s * 1e3, CFG.drives.heartbeat_producer_ms),
+        # the drives' own watch of the master (0x1016) against the master's heartbeat period
+        ("master-hang", CFG.drives.master_heartbeat_timeout_ms, CFG.drives.master_heartbeat_ms),
+    ],
+)
+def test_the_heartbeat_rows_react_at_their_configured_timeout_in_sim_time(
+    spec: str, timeout_ms: float, period_ms: float, tmp_path: Path
+) -> None:
+    """In cycles of the emulator's time (1 ms each at loop.rate_hz = 1000; a flat-out run puts
+    both sides' heartbeats on it), from the last heartbeat heard to the reaction: at least the
+    configured timeout and at most one heartbeat period and one cycle more. A watch reacting
+    19 times late (1900 cycles) or early (before 100) fails; so would one left on the wall clock,
+    which flat out runs behind the cycles."""
+    row, _emu, _rec = fault_matrix.run_fault(spec, workdir=tmp_path)
+    cycle_ms = 1e3 / CFG.loop.rate_hz
+    timeout, period = round(timeout_ms / cycle_ms), round(period_ms / cycle_ms)
+    assert row.detected and row.timeout_cycles == timeout, row
+    assert row.waited_cycles is not None and timeout <= row.waited_cycles <= timeout + period + 1, row
+    # from the injection the last heartbeat may be up to one period old already
+    assert row.detect_cycles is not None and timeout - period <= row.detect_cycles <= timeout + 2, row
+    assert f"{timeout_ms:g} ms = {timeout} cycles" in row.note
 
 
 # ------------------------------------------------------------------ the retract reaction

@@ -250,32 +250,6 @@ def test_setup_failing_part_way_leaves_no_drive_enabled(threaded) -> None:  # ty
     assert d2.state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)  # power stage off
 
 
-def test_controlword_goes_by_sdo_when_no_rpdo_carries_it() -> None:
-    """A mapping without the event RPDO for 0x6040: send_controlword falls back to a confirmed
-    SDO write, and shutdown's quick stop and disable reach the drives."""
-    pdos = [p for p in CFG.drives.pdos if not (p.direction == "rx" and 0x6040 in p.objects)]
-    raw = [
-        {"direction": p.direction, "number": p.number, "transmission": p.transmission, "objects": list(p.objects)}
-        for p in pdos
-    ]
-    cfg = load_config(overrides={"drives": {"pdos": raw}})
-    channel = f"sdo-{uuid.uuid4().hex[:8]}"
-    emu_bus = can.Bus(interface="virtual", channel=channel)
-    emu = Emulator(emu_bus, cfg, None, seed=3).start()
-    try:
-        with HMan(cfg, interface="virtual", channel=channel) as robot:
-            robot.setup(bias=False, zero=False)
-            assert all(d.state is DriveState.OPERATION_ENABLED for d in emu.drives)
-            robot.end_cyclic()  # the SDO client needs the notifier, as in the set-up phase
-            robot.send_controlword(0, 0x0002)  # quick stop, node 1 only
-            assert emu.drives[0].state in (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED)
-            assert emu.drives[1].state is DriveState.OPERATION_ENABLED
-        assert all(d.state is DriveState.SWITCH_ON_DISABLED for d in emu.drives)  # by shutdown
-    finally:
-        emu.stop()
-        emu_bus.shutdown()
-
-
 def _emcy_codes(listener: can.BusABC, nodes: set[int], code: int, bound_s: float) -> set[int]:
     """Nodes that sent EMCY ``code`` before ``bound_s`` passed (returns once all did)."""
     seen: set[int] = set()

@@ -359,6 +359,10 @@ def run_trial(
         with recorder if recorder is not None else contextlib.nullcontext():
             with tgt.robot(args.config, dry_run=dry) as robot:
                 robot.setup(enable=not dry)
+                if tgt.emulator is not None and args.pace == "flat-out":
+                    # heartbeats both ways on the emulator's time: flat out outpaces the wall clock,
+                    # and a heartbeat timeout is a time on the robot's scale, not the host's
+                    robot.clock = tgt.emulator.lockstep()
                 t0 = time.perf_counter()
                 on_cycle = recorder.on_cycle if recorder is not None else None
                 if live is not None:

@@ -209,6 +209,10 @@ class EmulatedDrive:
     may be set before :meth:`boot` (the emulator constructs its drives with ``boot=False``).
     """
 
+    #: the drive's own time (heartbeat consumer, boot delay): monotonic seconds, or the emulator's
+    #: lockstep time (:meth:`sim_backend.Emulator.lockstep`) when it runs flat out
+    clock: Callable[[], float] = staticmethod(time.monotonic)
+
     def __init__(
         self,
         network: canopen.Network,
@@ -369,7 +373,7 @@ class EmulatedDrive:
         channels = self._pdo.rpdo_by_cob.get(can_id)
         if channels is None:
             if can_id in self._consumer.cob_ids and not self.silent:
-                self._consumer.received(can_id, time.monotonic())
+                self._consumer.received(can_id, self.clock())
                 return True
             return False
         if self._nmt == NMT_OPERATIONAL and not self.silent:
@@ -414,7 +418,7 @@ class EmulatedDrive:
         if self._auto_pending:
             self._auto_transitions()
         if now is None:
-            now = time.monotonic()
+            now = self.clock()
         if self._boot_at is not None and now >= self._boot_at:
             self._boot_up(power_on=True)
         for node in self._consumer.timed_out(now):
@@ -504,7 +508,7 @@ class EmulatedDrive:
             if self.boot_on_reset_only:
                 self._boot_at = None
             elif self.boot_delay_s > 0:
-                self._boot_at = time.monotonic() + self.boot_delay_s
+                self._boot_at = self.clock() + self.boot_delay_s
             else:
                 self._boot_up(power_on=True)
 
