@@ -6,6 +6,11 @@ force frames (with a per-cycle timeout) → :meth:`Trial._supervise` → the est
 setpoint (+ restitution during a tap) → the controller's law for that setpoint → RPDOs → the
 record row (:data:`realtime.record.RECORD`) → between actions the re-base / re-open. Every
 cycle's lateness and compute time are measured; the run ends with a timing summary.
+
+A stop whose reaction is ``retract`` (``safety.reactions``) does not end the loop: the running
+action is cut short and :class:`realtime.actions.retract.Retract` runs in the same cycle instead
+(:meth:`Trial._retract_or_raise`); the trial then ends aborted with the stop's reason, or, if the
+retract fails or another stop comes, as a quick stop (``Trial.reaction`` says which).
 """
 
 from __future__ import annotations

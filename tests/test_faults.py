@@ -261,3 +261,18 @@ def test_retract_is_refused_for_a_condition_that_needs_the_drives_or_the_sensor(
     assert exc.value.key == "safety.retract_timeout_s" and "= 2.52 s" in str(exc.value)
     cfg = load_config(overrides={"safety": {"reactions": {"workspace": "retract", "estimator": "retract"}}})
     assert cfg.safety.reaction("workspace") == "retract" and cfg.safety.reaction("speed") == "quick_stop"
+
+
+def test_hman_run_says_where_the_retract_went(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The CLI: exit 1 with the reason naming the stop, then one line with the retract's outcome."""
+    import yaml
+
+    from realtime.cli import main
+
+    overlay = tmp_path / "retract.yaml"
+    overlay.write_text(yaml.safe_dump(RETRACT_ON_FORCE))
+    argv = ["run", "--object", "sponge", "--actions", "indentation", "--pace", "flat-out", "--no-record"]
+    assert main([*argv, "--config-overlay", str(overlay)]) == 1
+    out = capsys.readouterr().out
+    assert "trial aborted: SafetyStop: normal force " in out
+    assert "then retracted: x⊥ 0.0" in out

@@ -507,6 +507,9 @@ def run(args: argparse.Namespace) -> int:
 
 def report(result: TrialResult, wall: float, truth: dict[str, float] | None = None) -> None:
     print(f"trial {result.status}{': ' + result.reason if result.reason else ''}")
+    for _t, src, what in result.events:  # a stop that retracted: where the finger went (docs/faults.md)
+        if src == "supervisor" and what.startswith("retract done: "):
+            print(f"then retracted: {what.removeprefix('retract done: ')}")
     for line in result.rt:
         print(line)
     print(f"loop: {result.timing.line()}")
