@@ -147,6 +147,8 @@ def run_fault(
     drives = inj.emulator.drives
     final = ", ".join(f"{d.node_id}:{d.state.name}/{d.nmt_state}" for d in drives)
     timeout_cycles, waited, note = heartbeat_timing(name, cfg, inj, detect)
+    if reactions:
+        note = "; ".join(filter(None, [f"run with safety.reactions {dict(reactions)}", note]))
     row = Row(
         fault=spec,
         detected=detected,
