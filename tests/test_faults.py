@@ -184,6 +184,7 @@ def retract_trial(monkeypatch: pytest.MonkeyPatch | None = None, second_fault_af
     robot = HMan(cfg, bus=bus)
     try:
         robot.setup()
+        robot.clock = emu.lockstep()  # as hman run flat out: heartbeats on the emulator's time, not the load's
         tr = trial_mod.Trial(robot, cfg, ["indentation"], pace="flat-out")
         result = tr.run()
         at_return = (
