@@ -12,8 +12,8 @@ in ``safety.reactions`` and ``safety.estimator_reaction``):
   force-limited, bounded in time), then ends as a quick stop does. Only for conditions where the
   drives and the sensor still work (force, workspace, speed, estimator, action). While it runs
   (:attr:`Supervisor.retracting`) the supervisor still watches the drives, the sensor, the bus and
-  the timing — any stop then is a quick stop — and leaves force, workspace and estimator to the
-  retract's own limits (it starts outside them).
+  the timing — any stop then is a quick stop — and leaves force, workspace, speed and estimator to
+  the retract's own limits (it starts outside them).
 * ``hold`` — (estimator only) keep going on the measured state, the estimate frozen.
 * ``warn`` — an event in the trial's record (once per condition, with the count at the end).
 """
@@ -37,7 +37,7 @@ __all__ = [
 #: each condition's default reaction
 REACTIONS = {k: c.default for k, c in CONDITIONS.items()}
 #: what a retract watches itself (it starts beyond these limits); the supervisor skips them meanwhile
-RETRACT_WATCHES = frozenset({"force_normal", "force_tangential", "workspace", "estimator"})
+RETRACT_WATCHES = frozenset({"force_normal", "force_tangential", "workspace", "speed", "estimator"})
 
 #: drive states that stop a dry run (its drives are never enabled)
 _NOT_IN_DRY_RUN = (DriveState.OPERATION_ENABLED, DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)

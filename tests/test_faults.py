@@ -277,3 +277,30 @@ def test_hman_run_says_where_the_retract_went(tmp_path: Path, capsys: pytest.Cap
     out = capsys.readouterr().out
     assert "trial aborted: SafetyStop: normal force " in out
     assert "then retracted: x⊥ 0.0" in out
+
+
+def state(x: float, v: float = 0.0, f: float = 0.0):  # type: ignore[no-untyped-def]
+    from hman_driver.robot import RobotState
+
+    return RobotState(0, 0.0, x, 0.0, v, 0.0, f, 0.0, None, (0.0, 0.0), (0.0, 0.0), (0, 0), True, True, 0.0)
+
+
+def test_a_retract_never_moves_forward_and_fails_on_a_rising_speed() -> None:
+    """Pure: a stop already beyond the workspace's low end (x⊥ = −12 mm, limit −10 mm) holds its
+    reference there; a speed 20 % above the larger of where it started and the limit fails it."""
+    from realtime.actions.base import Context
+    from realtime.actions.retract import Retract, RetractFailed
+
+    s = CFG.safety
+    ctx = Context(contact_force_n=0.3)
+    r = Retract(s, "test")
+    r.begin(0.0, state(-0.012), ctx)
+    for k in range(1, 200):
+        sp = r.step(k * 1e-3, state(-0.012), ctx)
+        assert sp.r_normal <= -0.012 + 1e-12 and sp.force_limit == s.retract_max_force_n
+        assert not sp.feed_forward
+    r = Retract(s, "test")
+    r.begin(0.0, state(0.02, v=0.1, f=5.0), ctx)
+    r.step(1e-3, state(0.02, v=1.19 * s.max_speed_m_per_s, f=5.0), ctx)  # not yet 20 % above
+    with pytest.raises(RetractFailed, match="speed"):
+        r.step(2e-3, state(0.02, v=1.21 * s.max_speed_m_per_s, f=5.0), ctx)

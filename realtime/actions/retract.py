@@ -8,9 +8,10 @@ back ``retract_clearance_m`` from there (at least that far from where it stopped
 done when the finger has settled there off the surface. Moving out of a viscous object d·ẋ hides
 a contact that holds at rest; the clearance covers that. Never past the workspace's low end. It
 fails (:class:`RetractFailed`; the trial then quick-stops) when that takes longer than
-``retract_timeout_s`` or a force rises 20 % (:data:`FORCE_MARGIN`) above where it started or above
-its limit, whichever is higher (the finger's momentum and the actuation delay carry it a little
-further first: 1 % in the force-limit test).
+``retract_timeout_s`` or a force or the speed rises 20 % (:data:`LIMIT_MARGIN`) above where it
+started or above its limit, whichever is higher (the finger's momentum and the actuation delay
+carry it a little further first: 1 % in the force-limit test). A stop beyond the workspace's low
+end holds where it is: a retract never moves forward.
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ from hman_driver.robot import RobotState
 
 from .base import Action, Context, Setpoint
 
-#: the retract fails when a force rises this much above where it started (or its limit, if higher)
-FORCE_MARGIN = 1.2
+#: the retract fails when a force or the speed rises this much above where it started (or its limit, if higher)
+LIMIT_MARGIN = 1.2
 
 
 class RetractFailed(RuntimeError):
@@ -54,11 +55,13 @@ class Retract(Action):
         cfg = self.cfg
         self.x_start = x0 = st.x_normal
         self.x_tangential = st.x_tangential
-        self.x_low = cfg.workspace_normal_m[0]
+        # never forward: a stop beyond the workspace's low end holds there
+        self.x_low = min(cfg.workspace_normal_m[0], x0)
         self.target: float | None = None  # once the contact is lost: the clearance behind it
         # the finger's momentum and the actuation delay carry the force a little further first
-        self.f_limit = FORCE_MARGIN * max(cfg.max_normal_force_n, st.force_normal)
-        self.ft_limit = FORCE_MARGIN * max(cfg.max_tangential_force_n, abs(st.force_tangential))
+        self.f_limit = LIMIT_MARGIN * max(cfg.max_normal_force_n, st.force_normal)
+        self.ft_limit = LIMIT_MARGIN * max(cfg.max_tangential_force_n, abs(st.force_tangential))
+        self.v_limit = LIMIT_MARGIN * max(cfg.max_speed_m_per_s, abs(st.v_normal), abs(st.v_tangential))
         self._phase(t, ctx, f"back from x⊥ = {x0:.4f} m (f⊥ = {st.force_normal:.2f} N)")
 
     def step(self, t: float, st: RobotState, ctx: Context) -> Setpoint:
@@ -68,6 +71,10 @@ class Retract(Action):
         if abs(st.force_tangential) > self.ft_limit:
             raise RetractFailed(
                 f"|f∥| rose to {abs(st.force_tangential):.2f} N during the retract (limit {self.ft_limit:.2f} N)"
+            )
+        if max(abs(st.v_normal), abs(st.v_tangential)) > self.v_limit:
+            raise RetractFailed(
+                f"speed ({st.v_normal:.3f}, {st.v_tangential:.3f}) m/s during the retract (limit {self.v_limit:.3f} m/s)"
             )
         if tau > cfg.retract_timeout_s:
             raise RetractFailed(
