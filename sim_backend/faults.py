@@ -18,7 +18,6 @@ import collections
 import dataclasses
 import errno
 import random
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -161,7 +160,9 @@ KINDS: dict[str, FaultKind] = {
             (NODE,),
             preflight_only=True,
         ),
-        FaultKind("leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "nmt_state"),
+        # its TPDOs stop at once (PRE-OPERATIONAL: no PDOs), max_missed_cycles later the loop stops;
+        # the heartbeat saying PRE-OPERATIONAL comes at the drive's next period (up to 20 ms later)
+        FaultKind("leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "missed_cycles"),
         FaultKind(
             "drive-fault",
             "a drive faults with an EMCY",
@@ -264,6 +265,17 @@ class _Drop:
     left: int = 0
 
 
+@dataclass(frozen=True)
+class AtStop:
+    """The emulated robot at the moment the trial stopped (:meth:`FaultInjector.note_stop`)."""
+
+    cycle: int  # SYNCs since armed
+    torque_nm: tuple[float, ...]  # what each drive applies (zero unless OPERATION ENABLED)
+    states: tuple[DriveState, ...]
+    x_normal: float  # the plant's finger position (m) and contact force (N)
+    f_normal: float
+
+
 @dataclass
 class FaultInjector:
     """Applies ``faults`` to ``emulator`` (installs itself as ``emulator.faults`` and on its bus)."""
@@ -284,11 +296,13 @@ class FaultInjector:
     _error_p: float = 0.0
     _send_fail: int = 0  # the master's next sends that fail (bus-off)
     safe_cycle: int | None = None  # the SYNC by which, after a fault, no drive was OPERATION ENABLED
-    #: master-hang: (monotonic s, SYNC) of the last master heartbeat the drives heard, and of the
-    #: first drive's heartbeat-consumer timeout after it (the drives' watch runs on their clock)
+    #: master-hang: (s on the emulator's clock, SYNC) of the last master heartbeat the drives
+    #: heard, and of the first drive's heartbeat-consumer timeout after it
     last_master_hb: tuple[float, int] | None = None
     consumer_trip: tuple[float, int] | None = None
     _trips0: int | None = None
+    at_stop: AtStop | None = None  # the emulated robot when the trial returned, before the shutdown
+    heartbeat_sent: dict[int, int] = field(default_factory=dict)  # node → SYNC of its last heartbeat
 
     def __post_init__(self) -> None:
         emu = self.emulator
@@ -401,6 +415,8 @@ class FaultInjector:
     # ------------------------------------------------------------------ the frames
     def _send_out(self, msg: can.Message, timeout: float | None = None) -> None:
         cid = msg.arbitration_id
+        if 0x701 <= cid <= 0x77F:  # a drive's heartbeat (CiA 301: 0x700 + node)
+            self.heartbeat_sent[cid - 0x700] = self.cycles
         for d in self._drops:
             if cid in d.ids:
                 if d.left > 0:
@@ -425,7 +441,7 @@ class FaultInjector:
         if cid in self._ignore_rx:
             return False
         if cid == self._master_hb_id:
-            self.last_master_hb = (time.monotonic(), self.cycles)
+            self.last_master_hb = (self.emulator.clock(), self.cycles)
         return True
 
     def note_safe(self) -> None:
@@ -437,9 +453,21 @@ class FaultInjector:
             and self.consumer_trip is None
             and sum(d.consumer_timeouts for d in drives) > self._trips0
         ):
-            self.consumer_trip = (time.monotonic(), self.cycles)
+            self.consumer_trip = (self.emulator.clock(), self.cycles)
         if self.safe_cycle is None and self.log and safe_now(self.emulator.drives):
             self.safe_cycle = self.cycles
+
+    def note_stop(self) -> None:
+        """The trial returned (its zero torque and the SYNC that applies it sent), the shutdown
+        not begun: what each drive applies and is, and where the finger is, now."""
+        emu = self.emulator
+        self.at_stop = AtStop(
+            cycle=self.cycles,
+            torque_nm=tuple(d.torque_command_nm for d in emu.drives),
+            states=tuple(d.state for d in emu.drives),
+            x_normal=emu.plant.x_normal,
+            f_normal=emu.plant.f_normal,
+        )
 
     def master_send(self) -> None:
         """Called for each frame the master sends on the inline bus: a bus-off fails it."""

@@ -11,6 +11,7 @@ import can
 import pytest
 from test_integration_inprocess import cycle
 
+from hman_driver.cia402 import DriveState
 from hman_driver.config import load_config
 from hman_driver.robot import Command, HMan
 from realtime.supervisor import SafetyStop, Supervisor
@@ -127,3 +128,78 @@ def test_ctrl_c_during_shutdown_does_not_skip_the_remaining_steps(rig, monkeypat
     frames = drain(tap)
     assert (0x302, b"\x02\x00") in frames  # node 2's quick stop, after node 1's was interrupted
     assert (0x000, b"\x80\x01") in frames and (0x000, b"\x80\x02") in frames
+
+
+def test_ctrl_c_while_shutdown_looks_for_live_drives_does_not_skip_the_sdo_check(rig, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A KeyboardInterrupt while shutdown() reads the queued heartbeats to find the drives that
+    still answer (``_alive_drives``) is held too: every drive still gets the SDO check (here it
+    finds node 2 still OPERATION ENABLED, its PDO quick stop lost) and both get NMT
+    pre-operational (0x000, data 80 nn); then the interrupt goes on to the caller. On the old
+    code the interrupt left the shutdown there: no SDO, no NMT."""
+    robot, emu, tap = rig
+    robot.setup()
+    for _ in range(5):
+        cycle(robot, Command(1.0, 0.0))
+    drain(tap)
+    real = robot.send_controlword
+
+    def node2_pdo_lost(d: int, word: int) -> None:  # node 2 hears none of the PDO stop
+        if d == 0:
+            real(d, word)
+
+    def interrupted() -> list[int]:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(robot, "send_controlword", node2_pdo_lost)
+    monkeypatch.setattr(robot, "_alive_drives", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        robot.shutdown()
+    frames = drain(tap)
+    # SDO download of 0x6040:00 = 0x0002 (quick stop) to node 2: 0x602, 2B 40 60 00 02 00 00 00
+    assert (0x602, bytes.fromhex("2b40600002000000")) in frames
+    assert (0x000, b"\x80\x01") in frames and (0x000, b"\x80\x02") in frames
+    assert emu.drives[1].state is not DriveState.OPERATION_ENABLED
+
+
+# The controlword in the synchronous torque RPDO (RPDO1 = 0x6071 + 0x6040) and no event RPDO for
+# it: in the cyclic phase the old send_controlword fell back to SDO with the notifier stopped, so
+# the shutdown's quick stop and disable voltage each waited out the SDO timeout.
+CONTROLWORD_IN_SYNC_RPDO = """
+drives:
+  pdos:
+    - {direction: rx, number: 1, transmission: sync, objects: [0x6071, 0x6040]}
+    - {direction: tx, number: 1, transmission: sync, objects: [0x6064, 0x6077]}
+    - {direction: tx, number: 2, transmission: event, objects: [0x6041]}
+"""
+
+
+def test_a_controlword_without_an_event_rpdo_is_refused_by_the_config(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from hman_driver.config import ConfigError
+
+    overlay = tmp_path / "cw.yaml"
+    overlay.write_text(CONTROLWORD_IN_SYNC_RPDO)
+    with pytest.raises(ConfigError) as exc:
+        load_config(overlays=[overlay])
+    assert exc.value.key == "drives.pdos"
+    assert "controlword 0x6040 mapped in an RPDO with transmission: event" in str(exc.value)
+
+
+def test_a_controlword_without_an_event_rpdo_is_refused_before_set_up() -> None:
+    """A config built in code (not through the loader) is refused when HMan is built, naming the key."""
+    import dataclasses
+
+    from hman_driver.config.schema import PdoConfig
+    from hman_driver.drive_errors import DriveConfigError
+
+    pdos = (
+        PdoConfig("rx", 1, (0x6071, 0x6040), "sync"),
+        PdoConfig("tx", 1, (0x6064, 0x6077), "sync"),
+        PdoConfig("tx", 2, (0x6041,), "event"),
+    )
+    cfg = dataclasses.replace(CFG, drives=dataclasses.replace(CFG.drives, pdos=pdos))
+    bus = can.Bus(interface="virtual", channel=f"cw-{uuid.uuid4().hex[:8]}")
+    try:
+        with pytest.raises(DriveConfigError, match=r"drives.pdos: expected the controlword 0x6040"):
+            HMan(cfg, bus=bus)
+    finally:
+        bus.shutdown()

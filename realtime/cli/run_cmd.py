@@ -324,6 +324,7 @@ class TrialRun:
     prediction: str = ""  # with a model: the predicted object, posterior and runner-up (one line)
     fault: str = ""  # the supervisor condition that stopped the trial ("" if none did)
     injector: Any = None  # sim_backend.faults.FaultInjector with --fault (the emulator is its .emulator)
+    reaction: str = ""  # the reaction used: quick_stop, retract, retract→quick_stop ("" if none)
 
     @property
     def exit_code(self) -> int:
@@ -387,6 +388,10 @@ def run_trial(
         with recorder if recorder is not None else contextlib.nullcontext():
             with tgt.robot(args.config, dry_run=dry) as robot:
                 robot.setup(enable=not dry)
+                if tgt.emulator is not None and args.pace == "flat-out":
+                    # heartbeats both ways on the emulator's time: flat out outpaces the wall clock,
+                    # and a heartbeat timeout is a time on the robot's scale, not the host's
+                    robot.clock = tgt.emulator.lockstep()
                 t0 = time.perf_counter()
                 on_cycle = recorder.on_cycle if recorder is not None else None
                 if live is not None:
@@ -419,6 +424,8 @@ def run_trial(
                     injector.arm()  # @T counts from the trial's first SYNC
                 result = trial.run()
                 wall = time.perf_counter() - t0
+                if injector is not None:
+                    injector.note_stop()  # the emulated robot as the trial left it, before the shutdown
                 prediction = predict_event(model, result, trial.ctx.events) if model is not None else ""
                 if sig["terminated"] and result.reason.startswith("interrupted"):
                     result.reason = "interrupted (SIGTERM)"
@@ -427,7 +434,8 @@ def run_trial(
             # the robot is shut down first; then the recording is closed
             if recorder is not None:
                 rec_report = recorder.finish(result)
-    return TrialRun(result, wall, rec_report, path, emulated_truth(tgt), prediction, trial.fault, injector)
+    truth = emulated_truth(tgt)
+    return TrialRun(result, wall, rec_report, path, truth, prediction, trial.fault, injector, trial.reaction)
 
 
 @contextlib.contextmanager
@@ -528,6 +536,9 @@ def run(args: argparse.Namespace) -> int:
 
 def report(result: TrialResult, wall: float, truth: dict[str, float] | None = None) -> None:
     print(f"trial {result.status}{': ' + result.reason if result.reason else ''}")
+    for _t, src, what in result.events:  # a stop that retracted: where the finger went (docs/faults.md)
+        if src == "supervisor" and what.startswith("retract done: "):
+            print(f"then retracted: {what.removeprefix('retract done: ')}")
     for line in result.rt:
         print(line)
     print(f"loop: {result.timing.line()}")
