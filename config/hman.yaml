@@ -105,6 +105,7 @@ estimator:                    # docs/estimation.md: paper's P0, Δ and R; Q tune
   rebase_on_surface: true     # after the search: surface frame, θ restarted from the probe's κ
   rebase_kappa_std: 0.5
   reopen_friction_on_sliding: true   # P_μμ back to p_xi0 when a sliding starts (stiction before it leaves μ̂ off)
+  reopen_theta_on_indentation: true  # P_θ back to the re-base's prior when an indentation starts (the tap is an impact)
 
 actions:
   surface_search: {speed_m_per_s: 0.01, force_threshold_n: 0.3, max_travel_m: 0.08,

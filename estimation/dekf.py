@@ -238,6 +238,20 @@ class DualEKF:
         s[13] = v  # P(μ, μ)
         self._s = tuple(s)
 
+    def reopen_theta(self, p_theta: float | Sequence[float] | Sequence[Sequence[float]]) -> None:
+        """Forget what θ̂'s covariance has learnt: P_θ back to ``p_theta`` (a scalar, 3 diagonal
+        values or a 3×3 symmetric positive definite matrix); θ̂ itself and ξ̂, P_ξ are kept.
+
+        Called when an indentation starts: the tap before it was an impact, whose force does
+        not follow the slow law f⊥ = F0 + κ x⊥ + d ẋ⊥, yet it collapsed P_θ (κ̂ to ±3 N/m on a
+        sponge): the indentation's own data then took its whole 20 s to pull θ̂ to the object
+        (docs/estimation.md, "Re-opened when an indentation starts")."""
+        pt = as_matrix(p_theta, 3, "p_theta")
+        check_spd(pt, "p_theta")
+        s = list(self._s)
+        s[17:23] = (pt[0][0], pt[0][1], pt[0][2], pt[1][1], pt[1][2], pt[2][2])
+        self._s = tuple(s)
+
     # ------------------------------------------------------------------ hot path
     # One period is predict() then the updates the fresh measurements allow. Each piece takes
     # the state tuple and returns the new one; only the public methods check health and store,

@@ -21,7 +21,7 @@ from dataclasses import replace
 from estimation import DekfParams, Divergence, DualEKF
 from hman_driver.config.schema import HManConfig
 
-from .actions import Context, Sliding, SurfaceSearch
+from .actions import Context, Indentation, Sliding, SurfaceSearch
 
 
 def dekf_params(cfg: HManConfig) -> DekfParams:
@@ -50,6 +50,24 @@ def reopens_friction(action_name: str, cfg: HManConfig) -> bool:
     return action_name == Sliding.name and cfg.estimator.reopen_friction_on_sliding
 
 
+def reopens_theta(action_name: str, cfg: HManConfig) -> bool:
+    """Whether starting this action re-opens θ̂'s covariance (:meth:`DualEKF.reopen_theta`)."""
+    return action_name == Indentation.name and cfg.estimator.reopen_theta_on_indentation
+
+
+def probe_kappa(dekf: DualEKF, ctx: Context) -> float:
+    """The κ scale of the object: the surface search's probe, else the estimate (≥ 100 N/m)."""
+    return ctx.kappa_probe if ctx.kappa_probe and ctx.kappa_probe > 0 else max(dekf.kappa, 100.0)
+
+
+def theta_prior(kp: float, mass_normal: float, cfg: HManConfig) -> tuple[tuple[float, ...], ...]:
+    """P_θ for an object of stiffness ``kp``: F0 ±1 N, κ ± ``rebase_kappa_std``·kp, d ± the
+    contact's critical damping 2√(kp m⊥)."""
+    d_scale = 2.0 * math.sqrt(kp * mass_normal)
+    k_var = (cfg.estimator.rebase_kappa_std * kp) ** 2
+    return ((1.0, 0.0, 0.0), (0.0, k_var, 0.0), (0.0, 0.0, d_scale**2))
+
+
 def rebase(dekf: DualEKF, params: DekfParams, ctx: Context, cfg: HManConfig) -> DualEKF:
     """A DEKF for the rest of the trial, in the surface frame and scaled to the probed object.
 
@@ -60,13 +78,12 @@ def rebase(dekf: DualEKF, params: DekfParams, ctx: Context, cfg: HManConfig) -> 
     and a random walk scaled to it, and ξ carries over, shifted. The state block is unchanged.
     """
     origin = ctx.surface()
-    kp = ctx.kappa_probe if ctx.kappa_probe and ctx.kappa_probe > 0 else max(dekf.kappa, 100.0)
+    kp = probe_kappa(dekf, ctx)
     d_scale = 2.0 * math.sqrt(kp * params.mass_normal)  # critical damping of the contact
-    e = cfg.estimator
     f0 = ctx.contact_force_n  # the surface point was taken where f⊥ crossed the threshold
     theta0 = (f0, kp, 0.1 * d_scale)
-    p_theta0 = ((1.0, 0.0, 0.0), (0.0, (e.rebase_kappa_std * kp) ** 2, 0.0), (0.0, 0.0, d_scale**2))
-    q = e.q_theta
+    p_theta0 = theta_prior(kp, params.mass_normal, cfg)
+    q = cfg.estimator.q_theta
     # the random walk keeps its relative size: the paper's values are for κ = 1000, d ≈ 63
     q_theta = (q[0], q[1] * (kp / 1000.0) ** 2, q[2] * (d_scale / 63.0) ** 2)
     # the divergence bound on the covariances scales with the prior too
@@ -130,7 +147,11 @@ class EstimatorFeed:
             )
 
     def starting(self, action_name: str, ctx: Context, t: float) -> None:
-        """An action starts: a sliding re-opens μ̂'s covariance (:func:`reopens_friction`)."""
+        """An action starts: an indentation re-opens θ̂'s covariance (:func:`reopens_theta`), a
+        sliding μ̂'s (:func:`reopens_friction`)."""
+        if reopens_theta(action_name, self.cfg):
+            self.dekf.reopen_theta(theta_prior(probe_kappa(self.dekf, ctx), self.params.mass_normal, self.cfg))
+            ctx.event(t, "estimator", f"θ re-opened for the indentation (κ̂ = {self.dekf.kappa:.0f} N/m)")
         if reopens_friction(action_name, self.cfg):
             self.dekf.reopen_friction()
             ctx.event(t, "estimator", f"μ re-opened for the sliding (μ̂ = {self.dekf.mu:.3f})")

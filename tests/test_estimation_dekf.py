@@ -503,6 +503,28 @@ def test_reopen_friction_resets_only_the_friction_covariance() -> None:
     assert f.healthy
 
 
+def test_reopen_theta_sets_only_the_parameter_covariance() -> None:
+    """P_θ becomes exactly the given matrix (diagonal values accepted), θ̂, ξ̂ and P_ξ are kept;
+    a matrix that is not symmetric positive definite is refused and changes nothing."""
+    rng = np.random.default_rng(4)
+    f = DualEKF(DekfParams())
+    for row in _random_inputs(rng, 500, 1e-3, contact_prob=1.0):
+        f.step(*row)
+    xi, pxi, theta = f.xi, f.p_xi(), f.theta
+    assert f.p_theta_diag[1] < 0.5 * DekfParams().p_theta0[1][1]  # learnt something
+    prior = ((1.0, 0.1, 0.0), (0.1, 4.0e4, 0.0), (0.0, 0.0, 900.0))
+    f.reopen_theta(prior)
+    assert f.p_theta() == [list(r) for r in prior]
+    assert f.theta == theta and f.xi == xi and f.p_xi() == pxi
+    f.reopen_theta((2.0, 3.0, 5.0))
+    assert f.p_theta() == [[2.0, 0.0, 0.0], [0.0, 3.0, 0.0], [0.0, 0.0, 5.0]]
+    for bad in ((1.0, -1.0, 1.0), ((1.0, 2.0, 0.0), (2.0, 1.0, 0.0), (0.0, 0.0, 1.0))):
+        with pytest.raises(ValueError, match="p_theta"):
+            f.reopen_theta(bad)
+    assert f.p_theta_diag == (2.0, 3.0, 5.0)
+    assert f.healthy
+
+
 # --------------------------------------------------------------------------- predict / update split
 
 

@@ -161,6 +161,35 @@ def test_driven_contact_leaves_the_impact_phase_before_max_deformation() -> None
     assert left_while_pressing
 
 
+def test_a_press_that_lands_slowly_is_kelvin_voigt_within_milliseconds() -> None:
+    # A force-mode indentation's entry on a sponge: touch down at 5 mm/s while the motors' press
+    # rises to 1 N over 0.5 s. The finger never moves in faster than it arrived, but it is not a
+    # free impact either. With λ = xκ/v_in ≈ 4e5 N·s/m² the Hunt–Crossley damping held it at
+    # ~1 mm/s for over a second (in a trial: 1.3 s), a law the estimator's κ, d cannot describe.
+    plant = Plant(PlantConfig(), surface(436.0, 0.2, d=11.8), np.random.default_rng(0))
+    plant.reset(X0 - 1e-6, 0.005)
+    periods_in_impact = 0
+    for k in range(1500):
+        plant.step(min(1.0, 2.0 * k * DT), 0.0, DT)
+        periods_in_impact += plant.impact_phase
+    assert plant.impact_count == 1
+    assert 1 <= periods_in_impact <= 100  # ends once the press exceeds 10 σ of the motor noise
+    # Kelvin–Voigt at rest under 1 N: the spring alone holds it (Hunt–Crossley would still creep).
+    assert plant.f_normal == pytest.approx(1.0, rel=0.02)
+    assert (plant.x_normal - X0) * 436.0 == pytest.approx(1.0, rel=0.02)
+
+
+def test_motor_noise_alone_does_not_end_a_free_impact() -> None:
+    # u⊥ = 0 with the default motor noise (σ 0.01 N): the impact lasts to maximum deformation.
+    plant = Plant(PlantConfig(), surface(436.0, 0.2, d=11.8), np.random.default_rng(3))
+    plant.reset(X0 - 1e-5, 0.05)
+    while not plant.impact_count:
+        plant.step(0.0, 0.0, DT)
+    while plant.v_normal > 0.0:
+        assert plant.impact_phase
+        plant.step(0.0, 0.0, DT)
+
+
 def test_push_back_after_max_deformation_ends_the_impact() -> None:
     plant = Plant(quiet_config(), surface(2e4, 0.3, d=30.0), np.random.default_rng(0))
     plant.reset(X0 - 1e-5, 0.1)

@@ -12,7 +12,7 @@ from estimation.reference import ReferenceDEKF
 from hman_driver.config import load_config
 from realtime.actions.base import Action, Context, Setpoint
 from realtime.actions.sequencer import Sequencer
-from realtime.feed import EstimatorFeed
+from realtime.feed import EstimatorFeed, theta_prior
 
 # no actuation delay: the command sent in the previous cycle is the one that acted
 CFG = load_config(overrides={"estimator": {"bilateral": False}, "loop": {"actuation_delay_cycles": 0}})
@@ -171,3 +171,36 @@ def test_replay_is_bit_exact_with_dropped_force_samples(tmp_path, monkeypatch) -
     assert res.incomplete == ""
     assert res.force_updates == len(loaded) - stale
     assert res.max_abs_diff == {"f0": 0.0, "kappa": 0.0, "d": 0.0, "mu": 0.0}
+
+
+def test_an_indentation_reopens_theta_to_the_probe_prior_and_a_tap_does_not() -> None:
+    """θ̂ is kept, P_θ goes back to F0 ±1 N, κ ± rebase_kappa_std·κ_probe, d ± 2√(κ_probe m⊥)
+    (here κ_probe 800 N/m, m⊥ 1 kg: σ_κ 400 N/m, σ_d 56.6 N·s/m), with an event; off in the config,
+    nothing changes."""
+    rows = _contact_inputs(300)
+    for enabled in (True, False):
+        cfg = load_config(
+            overrides={
+                "estimator": {"bilateral": False, "reopen_theta_on_indentation": enabled},
+                "loop": {"actuation_delay_cycles": 0},
+                "plant": {"mass_normal_kg": 1.0},
+            }
+        )
+        feed = EstimatorFeed(cfg)
+        for u, x, xt, f in rows:
+            feed.measure(x, xt, f, True, True)
+            feed.sent(u, 0.0)
+        ctx = Context(contact_force_n=0.3)
+        ctx.kappa_probe = 800.0
+        theta, before = feed.dekf.theta, feed.dekf.p_theta()
+        feed.starting("tap", ctx, 1.0)
+        assert feed.dekf.p_theta() == before
+        feed.starting("indentation", ctx, 1.0)
+        assert feed.dekf.theta == theta
+        if enabled:
+            assert feed.dekf.p_theta_diag == pytest.approx((1.0, 400.0**2, 4.0 * 800.0))
+            assert feed.dekf.p_theta() == [list(r) for r in theta_prior(800.0, 1.0, cfg)]
+            assert [e[1] for e in ctx.events] == ["estimator"]
+        else:
+            assert feed.dekf.p_theta() == before
+            assert ctx.events == []

@@ -106,7 +106,9 @@ def test_every_channel_has_the_expected_number_of_messages(run: Run) -> None:
     assert -(-n // BATCH_CYCLES) <= batches < n // 10
     for t in CYCLE_TOPICS:
         assert counts[t.topic] == batches, t.topic
-    assert counts["/hman/can"] == batches
+    # the frames after the last cycle (the release's zero torque) go with the last batch, or on
+    # their own when the recorder's flush timer wrote that batch first (wall-clock timing)
+    assert counts["/hman/can"] in (batches, batches + 1)
     for t in CYCLE_TOPICS:  # every cycle in them, once, in order
         with run.path.open("rb") as f:
             cycles = np.concatenate(

@@ -325,6 +325,9 @@ class EstimatorConfig:
     # When a sliding starts: P_μμ back to p_xi0[4], so μ̂ follows the sliding's friction at once
     # rather than after seconds (DualEKF.reopen_friction: stiction leaves μ̂ and P_μμ off).
     reopen_friction_on_sliding: bool = True
+    # When an indentation starts: P_θ back to the re-base's prior (DualEKF.reopen_theta: the tap's
+    # impact does not follow the slow force law, yet it collapsed P_θ on the wrong θ̂).
+    reopen_theta_on_indentation: bool = True
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,9 @@ IMPACT_VELOCITY_THRESHOLD_M_PER_S = 1e-3
 # Driven contact: if the finger is pushed in faster than it arrived, it is not a free impact; the
 # Hunt–Crossley damping then fades into Kelvin–Voigt's d over this time (continuous force).
 IMPACT_BLEND_S = 2e-3
+# Driven contact, too: the motors press in with more than half the contact force and more than this
+# many motor-noise σ (a tap's impact is free, u⊥ = 0: its noise alone never ends the phase).
+DRIVEN_PUSH_NOISE_SIGMAS = 10.0
 # Minimum sub-steps per half period π√(m/κ) of the finger on the surface during an impact phase.
 IMPACT_STEPS = 400
 
@@ -107,6 +110,7 @@ class Plant:
         self._v_stick = float(config.stiction_velocity_m_per_s)
         self._v_th = float(impact_velocity_threshold_m_per_s)
         self._blend_s = float(impact_blend_s)
+        self._push_min = DRIVEN_PUSH_NOISE_SIGMAS * self._noise
         self._impact_steps = int(impact_steps)
         self._free_dt = -1.0  # cache of the closed-form free-flight coefficients for one dt
         self._set_surface(surface)
@@ -401,8 +405,15 @@ class Plant:
                                 c = d
                         elif vn < 0.0:
                             restituting = True  # past maximum deformation
-                        elif blend < 0.0 and vn > v_in + v_th:
-                            blend = 0.0  # driven in faster than it arrived: not a free impact
+                        elif blend < 0.0 and (
+                            vn > v_in + v_th
+                            or (fdn > self._push_min and fdn > 0.5 * (kappa + lam * vn) * delta)
+                        ):
+                            # Driven in faster than it arrived, or pressed in by the motors: not a
+                            # free impact. (A force-mode indentation landing at 5 mm/s under a 1 N
+                            # push is never faster than it arrived: with the speed test alone it
+                            # stayed Hunt–Crossley, λ = xκ/v_in ≈ 4e5 N·s/m², for 1.3 s.)
+                            blend = 0.0
                         if impact and blend >= 0.0:
                             s = blend / self._blend_s
                             if s >= 1.0:
