@@ -97,15 +97,17 @@ estimator:                    # docs/estimation.md: paper's P0, Δ and R; Q tune
   r_xi: [1.0e-12, 1.0e-12]    # encoder positions, m²
   q_theta: [1.0e-6, 1.0e-2, 1.0e-4]
   r_theta: 4.0e-4             # normal force, N² (σ = 0.02 N)
-  mu0: 0.0
+  mu0: 0.5                    # a typical μ, inside the physical range [0, 3] (0 sat on its edge)
   theta0: [0.0, 0.0, 0.0]     # F0 (N), κ (N/m), d (N·s/m)
   friction_velocity_eps_m_per_s: 0.001
   bilateral: false
   contact_force_n: 0.1        # 5 σ of the force noise: at 2.5 σ noise alone switched the contact model on
   rebase_on_surface: true     # after the search: surface frame, θ restarted from the probe's κ
   rebase_kappa_std: 0.5
-  reopen_friction_on_sliding: true   # P_μμ back to p_xi0 when a sliding starts (stiction before it leaves μ̂ off)
+  reopen_friction_on_sliding: true   # P_μμ back to reopen_friction_variance when a sliding starts
+  reopen_friction_variance: 0.25     # σ_μ = 0.5 around mu0 (P_ξ0's 10, σ 3.2, threw μ̂ to −2.5 … 6.8 at the break-away)
   reopen_theta_on_indentation: true  # P_θ back to the re-base's prior when an indentation starts (the tap is an impact)
+  friction_sliding_speed_m_per_s: 0.005  # friction model only while sliding (encoder, 5 periods): μ is not seen while stuck
 
 actions:
   surface_search: {speed_m_per_s: 0.01, force_threshold_n: 0.3, max_travel_m: 0.08,

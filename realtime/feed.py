@@ -23,6 +23,11 @@ from hman_driver.config.schema import HManConfig
 
 from .actions import Context, Indentation, Sliding, SurfaceSearch
 
+#: consecutive fresh encoder samples that must each move faster than the sliding speed before
+#: EstimatorFeed calls it sliding. One: the break-away is seen in its first period (over 5 samples
+#: μ̂ overshot to 3.5 on acrylic, over 20 to 4.5 on soft silicone).
+SLIDING_WINDOW = 1
+
 
 def dekf_params(cfg: HManConfig) -> DekfParams:
     """The estimator's parameters from the stack config."""
@@ -68,6 +73,14 @@ def theta_prior(kp: float, mass_normal: float, cfg: HManConfig) -> tuple[tuple[f
     return ((1.0, 0.0, 0.0), (0.0, k_var, 0.0), (0.0, 0.0, d_scale**2))
 
 
+def home_frame(params: DekfParams) -> DekfParams:
+    """``params`` without a physical range for θ̂, μ̂ (:meth:`DualEKF.divergence`): the DEKF before
+    the re-base, whose θ is in the home frame with the paper's prior (F0 ≈ −κ x0 out of reach,
+    κ̂ dips below 0 in the surface search), not yet an object's."""
+    off = replace(params.limits, min_kappa=-math.inf, mu_range=(-math.inf, math.inf))
+    return replace(params, limits=off)
+
+
 def rebase(dekf: DualEKF, params: DekfParams, ctx: Context, cfg: HManConfig) -> DualEKF:
     """A DEKF for the rest of the trial, in the surface frame and scaled to the probed object.
 
@@ -102,25 +115,39 @@ class EstimatorFeed:
     is the DEKF's x⊥ origin: 0 (the home pose), then the surface once found.
     """
 
-    __slots__ = ("_contact_n", "_u", "cfg", "dekf", "origin", "params")
+    __slots__ = ("_contact_n", "_slid", "_slide_dx", "_u", "_xt", "cfg", "dekf", "origin", "params")
 
     def __init__(self, cfg: HManConfig) -> None:
         self.cfg = cfg
         self.params = dekf_params(cfg)
-        self.dekf = DualEKF(self.params)
+        self.dekf = DualEKF(home_frame(self.params) if cfg.estimator.rebase_on_surface else self.params)
         self.origin = 0.0
         self._contact_n = cfg.estimator.contact_force_n
         # The DEKF predicts with the command that acted over the period just ended: with a
         # synchronous RPDO that is the one sent `actuation_delay_cycles` cycles before the last.
         self._u = collections.deque([(0.0, 0.0)] * (cfg.loop.actuation_delay_cycles + 1))
+        # Sliding = the encoder moved more than this along ∥ between each of the last
+        # SLIDING_WINDOW fresh samples (one encoder step, 1.2 µm, is below it); < 0: always.
+        v = cfg.estimator.friction_sliding_speed_m_per_s
+        self._slide_dx = v * cfg.period_s if v > 0.0 else -1.0
+        self._xt = math.nan  # the last fresh x∥
+        self._slid = SLIDING_WINDOW if v <= 0.0 else 0  # consecutive fresh samples sliding
 
     def measure(self, x_n: float, x_t: float, f_n: float, drives_fresh: bool, force_fresh: bool) -> bool:
         """One period's estimator work from this cycle's measurements (positions in m, f⊥ in N,
-        held over when not fresh); returns the contact decision f⊥ > ``contact_force_n``."""
+        held over when not fresh); returns the contact decision f⊥ > ``contact_force_n``.
+
+        The friction load is f⊥ only while the finger slides (:data:`SLIDING_WINDOW`), else 0:
+        a sticking finger's friction is whatever holds it, not μ f⊥ s(ẋ∥), so μ̂ (and P_μ) stay
+        as they are until it slides (docs/estimation.md, "Friction only while sliding")."""
         dekf = self.dekf
         u = self._u[0]
         in_contact = f_n > self._contact_n
-        dekf.predict(u[0], u[1], f_n, in_contact)
+        if drives_fresh:
+            self._slid = self._slid + 1 if abs(x_t - self._xt) > self._slide_dx else 0
+            self._xt = x_t
+        sliding = self._slid >= SLIDING_WINDOW
+        dekf.predict(u[0], u[1], f_n if sliding else 0.0, in_contact)
         if drives_fresh:
             dekf.update_position(x_n - self.origin, x_t)
         if force_fresh:
@@ -153,7 +180,7 @@ class EstimatorFeed:
             self.dekf.reopen_theta(theta_prior(probe_kappa(self.dekf, ctx), self.params.mass_normal, self.cfg))
             ctx.event(t, "estimator", f"θ re-opened for the indentation (κ̂ = {self.dekf.kappa:.0f} N/m)")
         if reopens_friction(action_name, self.cfg):
-            self.dekf.reopen_friction()
+            self.dekf.reopen_friction(self.cfg.estimator.reopen_friction_variance)
             ctx.event(t, "estimator", f"μ re-opened for the sliding (μ̂ = {self.dekf.mu:.3f})")
 
     def divergence(self) -> Divergence | None:

@@ -204,3 +204,46 @@ def test_an_indentation_reopens_theta_to_the_probe_prior_and_a_tap_does_not() ->
         else:
             assert feed.dekf.p_theta() == before
             assert ctx.events == []
+
+
+def test_theta_has_no_physical_range_before_the_rebase_and_has_it_after() -> None:
+    """In the home frame (before the surface search's re-base) κ̂ < 0 is not a divergence: θ there
+    is the paper's prior, not an object's; the re-based DEKF has the configured range."""
+    from realtime.feed import rebase
+
+    feed = EstimatorFeed(CFG)
+    xi, pxi, pth = feed.dekf.xi, feed.dekf.p_xi(), feed.dekf.p_theta()
+    feed.dekf.load_state(xi, pxi, (0.0, -37.5, 0.0), pth)  # as in a steel trial's search
+    assert feed.divergence() is None
+    ctx = Context(surface_x=0.03, kappa_probe=800.0, contact_force_n=0.3)
+    feed.dekf = rebase(feed.dekf, feed.params, ctx, CFG)
+    assert feed.divergence() is None
+    feed.dekf.load_state(feed.dekf.xi, feed.dekf.p_xi(), (0.3, -1.0, 10.0), feed.dekf.p_theta())
+    div = feed.divergence()
+    assert div is not None and div.kind == "physical" and "κ̂ = -1" in div.reason
+
+
+def _tangential(feed: EstimatorFeed, xs: list[float], u_t: float, f_n: float = 4.0) -> None:
+    for x_t in xs:
+        feed.measure(0.002, x_t, f_n, True, True)
+        feed.sent(f_n, u_t)
+
+
+def test_mu_is_learnt_only_while_the_finger_slides() -> None:
+    """Pressed with 4 N and stuck, the encoder steps one count (1.2 µm) now and then: μ̂ and P_μμ
+    stay exactly as they were (with the friction model always on, the steps move μ̂). Sliding at
+    40 mm/s with u∥ = μ f⊥ (μ = 0.8, constant speed), μ̂ comes to 0.8."""
+    step = 1.2e-6
+    stuck = [step * (i // 50) for i in range(500)]
+    always = load_config(overrides={"estimator": {"bilateral": False, "friction_sliding_speed_m_per_s": 0.0}})
+    moved = EstimatorFeed(always)
+    _tangential(moved, stuck, 0.3)
+    assert abs(moved.dekf.mu - CFG.estimator.mu0) > 0.01
+    feed = EstimatorFeed(CFG)
+    _tangential(feed, stuck, 0.3)
+    assert feed.dekf.mu == CFG.estimator.mu0
+    # P_μμ only grew by its random walk (Q_μμ per period in contact): no measurement reached it
+    assert feed.dekf.p_xi_diag[4] == pytest.approx(CFG.estimator.p_xi0[4] + 500 * CFG.estimator.q_xi[4], rel=1e-12)
+    x0 = stuck[-1]
+    _tangential(feed, [x0 + 0.04 * CFG.period_s * (i + 1) for i in range(3000)], 0.8 * 4.0)
+    assert feed.dekf.mu == pytest.approx(0.8, rel=0.01)

@@ -111,6 +111,8 @@ BOUNDS: dict[str, Bound] = {
     "estimator.friction_velocity_eps_m_per_s": positive("m/s"),
     "estimator.contact_force_n": non_negative("N"),
     "estimator.rebase_kappa_std": positive("(a relative standard deviation)"),
+    "estimator.friction_sliding_speed_m_per_s": non_negative("m/s (0: friction model whenever in contact)"),
+    "estimator.reopen_friction_variance": positive("(a variance of μ)"),
     "actions.surface_search.speed_m_per_s": positive("m/s"),
     "actions.surface_search.force_threshold_n": positive("N"),
     "actions.surface_search.max_travel_m": positive("metres"),

@@ -310,7 +310,7 @@ class EstimatorConfig:
     r_xi: tuple[float, float] = (1e-12, 1e-12)  # encoder positions (m²)
     q_theta: tuple[float, float, float] = (1e-6, 1e-2, 1e-4)  # random walk of F0, κ, d per step
     r_theta: float = 4e-4  # normal-force measurement noise (N²)
-    mu0: float = 0.0
+    mu0: float = 0.5  # a typical μ, inside the physical range (0 sat on its edge)
     theta0: tuple[float, float, float] = (0.0, 0.0, 0.0)  # F0 (N), κ (N/m), d (N·s/m)
     friction_velocity_eps_m_per_s: float = 1e-3
     bilateral: bool = False  # True: the force law holds everywhere (the paper's simulation)
@@ -322,12 +322,19 @@ class EstimatorConfig:
     # a prior of this relative std (realtime.trial.rebase); the paper's scenarios have no search.
     rebase_on_surface: bool = True
     rebase_kappa_std: float = 0.5
-    # When a sliding starts: P_μμ back to p_xi0[4], so μ̂ follows the sliding's friction at once
+    # When a sliding starts: P_μμ back to reopen_friction_variance, so μ̂ follows the sliding's friction at once
     # rather than after seconds (DualEKF.reopen_friction: stiction leaves μ̂ and P_μμ off).
     reopen_friction_on_sliding: bool = True
+    # P_μμ at that re-open: σ_μ = 0.5 around mu0. The paper's P_ξ0 = 10 (σ 3.2, beyond the whole
+    # physical range [0, 3]) let the break-away's first samples throw μ̂ to −2.5 … 6.8 (sponge).
+    reopen_friction_variance: float = 0.25
     # When an indentation starts: P_θ back to the re-base's prior (DualEKF.reopen_theta: the tap's
     # impact does not follow the slow force law, yet it collapsed P_θ on the wrong θ̂).
     reopen_theta_on_indentation: bool = True
+    # The friction model (load μ f⊥ s(ẋ∥)) only while the finger slides faster than this, from
+    # the encoder over SLIDING_WINDOW periods (realtime.feed): while it sticks the friction is a
+    # reaction, not μ f⊥, and the encoder's steps fed μ̂ nonsense (−4.9 … 4.6). 0: always.
+    friction_sliding_speed_m_per_s: float = 0.005
 
 
 @dataclass(frozen=True)
