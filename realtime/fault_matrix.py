@@ -13,10 +13,14 @@ time; every fault is injected 1.0 s into the trial, in the indentation.
 
 from __future__ import annotations
 
+import argparse
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hman_driver.config import HManConfig
 
 #: one spec per kind (sim_backend.faults.KINDS), each made to act at once where it has a rate
 MATRIX_FAULTS: tuple[str, ...] = (
@@ -59,37 +63,59 @@ def run_row(spec: str, *, config: str | None = None, workdir: Path, seed: int = 
     return run_fault(spec, config=config, workdir=workdir, seed=seed)[0]
 
 
+ACTIONS = ["indentation"]  # each row's trial: the surface search, then a 2 s indentation
+
+
+def trial_args(
+    spec: str | None,
+    path: Path,
+    *,
+    config: str | None = None,
+    seed: int = 0,
+    at_s: float = INJECT_AT_S,
+    pace: str = "flat-out",
+) -> argparse.Namespace:
+    """``hman run``'s parsed options for one row's trial recorded to ``path``: ``spec`` injected
+    ``at_s`` into the trial (None: no fault). ``hman bench soak`` runs the same trial paced."""
+    from .cli import build_parser
+
+    argv = ["run", "--object", "sponge", "--actions", ",".join(ACTIONS), "--indentation-s", "2"]
+    argv += ["--pace", pace, "--record", str(path), "--force", "--seed", str(seed)]
+    if spec is not None:
+        argv += ["--fault", f"{spec}@{at_s}"]
+    if config:
+        argv += ["--config", config]
+    return build_parser("run").parse_args(argv)
+
+
+def trial_config(args: argparse.Namespace) -> HManConfig:
+    """The config of a row's trial: ``--config`` with the surface :data:`NEAR`."""
+    from .cli.common import load
+    from .cli.run_cmd import overrides_from
+
+    ov = overrides_from(args)
+    ov.update(NEAR)
+    return load(args, ov)
+
+
 def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int = 0) -> tuple[Row, Any, Any]:
     """:func:`run_row` and what it looked at: the emulator (its drives after the shutdown) and the
     recording read back (None if it could not be read)."""
-    from recognition.recording import load as load_recording
-
-    from .cli import build_parser
-    from .cli.common import load
-    from .cli.run_cmd import overrides_from, run_trial
-    from .supervisor import REACTIONS
+    from .cli.run_cmd import run_trial
 
     name = spec.partition(":")[0].partition("@")[0]
     path = workdir / f"{name}.mcap"
-    argv = [
-        "run",
-        "--object",
-        "sponge",
-        "--actions",
-        "indentation",
-        "--indentation-s",
-        "2",
-        "--pace",
-        "flat-out",
-    ]
-    argv += ["--record", str(path), "--force", "--seed", str(seed), "--fault", f"{spec}@{INJECT_AT_S}"]
-    if config:
-        argv += ["--config", config]
-    args = build_parser("run").parse_args(argv)
-    ov = overrides_from(args)
-    ov.update(NEAR)
-    cfg = load(args, ov)
-    done = run_trial(args, cfg, ["indentation"], say=None)
+    args = trial_args(spec, path, config=config, seed=seed)
+    cfg = trial_config(args)
+    done = run_trial(args, cfg, ACTIONS, say=None)
+    return measure(spec, done, cfg, path)
+
+
+def measure(spec: str, done: Any, cfg: HManConfig, path: Path) -> tuple[Row, Any, Any]:
+    """The row of a fault run (``done``: :class:`realtime.cli.run_cmd.TrialRun`, recorded to
+    ``path``), the emulator and the recording read back (None if it could not be read)."""
+    from .supervisor import REACTIONS
+
     result, inj = done.result, done.injector
     fault = inj.faults[0]
     inject = fault.cycle
@@ -113,11 +139,7 @@ def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int 
     stopping = REACTIONS.get(condition) == "quick_stop"
     if stopping and inj.safe_cycle is not None and detect is not None:
         safe = max(0, inj.safe_cycle - detect)
-    try:
-        rec = load_recording(path)
-    except Exception:  # a file that cannot be read lost everything
-        rec = None
-    recorded = 0 if rec is None else len(rec)
+    lost, rec = read_back(result, path)
     drives = inj.emulator.drives
     final = ", ".join(f"{d.node_id}:{d.state.name}/{d.nmt_state}" for d in drives)
     row = Row(
@@ -128,10 +150,23 @@ def run_fault(spec: str, *, config: str | None = None, workdir: Path, seed: int 
         reaction=REACTIONS.get(condition, "") if detected else "",
         condition=condition,
         final_state=final,
-        samples_lost=max(0, len(result.series) - recorded),
+        samples_lost=lost,
         exit_code=done.exit_code,
     )
     return row, inj.emulator, rec
+
+
+def read_back(result: Any, path: Path) -> tuple[int, Any]:
+    """The trial's cycles (``result``: a TrialResult) missing from its recording at ``path``, and
+    the recording read back (None if it cannot be read: everything is lost then)."""
+    from recognition.recording import load as load_recording
+
+    try:
+        rec = load_recording(path)
+    except Exception:  # a file that cannot be read lost everything
+        rec = None
+    recorded = 0 if rec is None else len(rec)
+    return max(0, len(result.series) - recorded), rec
 
 
 def run_matrix(specs: tuple[str, ...] = MATRIX_FAULTS, *, config: str | None = None) -> list[Row]:

@@ -45,6 +45,11 @@ class TimingSummary:
         )
 
 
+def overran(lateness, compute, period):  # type: ignore[no-untyped-def]
+    """A cycle (or an array of them) ended after the next deadline: floats or numpy arrays."""
+    return lateness + compute > period
+
+
 class CycleTimer:
     """Preallocated per-cycle records: the loop writes three floats, nothing allocates."""
 
@@ -57,12 +62,23 @@ class CycleTimer:
         self.overrun = np.zeros(capacity, dtype=bool)
         self.n = 0
 
+    @classmethod
+    def of(cls, period_s: float, lateness: np.ndarray, compute: np.ndarray) -> CycleTimer:
+        """A timer holding cycles already measured (e.g. many trials' recorded ``lateness`` and
+        ``compute`` columns, joined), for one :meth:`summary` over all of them."""
+        timer = cls(period_s, max(1, lateness.size))
+        n = timer.n = lateness.size
+        timer.lateness[:n] = lateness
+        timer.compute[:n] = compute
+        timer.overrun[:n] = overran(lateness, compute, period_s)
+        return timer
+
     def record(self, lateness: float, compute: float) -> bool:
         """Store one cycle; returns True if it overran (ended after the next deadline)."""
         i = self.n
         if i >= self.lateness.size:
             self._grow()
-        over = lateness + compute > self.period
+        over = overran(lateness, compute, self.period)
         self.lateness[i] = lateness
         self.compute[i] = compute
         self.overrun[i] = over

@@ -239,12 +239,15 @@ class FaultInjector:
     last_master_hb: tuple[float, int] | None = None
     consumer_trip: tuple[float, int] | None = None
     _trips0: int | None = None
+    #: what :meth:`clear` calls (in reverse) to put the nodes back as they were before a fault
+    _undo: list[Callable[[], None]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         emu = self.emulator
         self.rng = random.Random(self.seed)
         emu.faults = self
         bus = emu.bus
+        self._had_send = "send" in vars(bus)  # another wrapper installed before this one
         self._send = bus.send  # the end's own send (bound method)
         bus.send = self._send_out  # the drives' canopen network and the sensor both send here
         self._sensor_ids = frozenset(can_id(emu.netft.base, op) for op in (OP_READ_GAUGES, OP_GAUGES_B))
@@ -297,11 +300,16 @@ class FaultInjector:
         elif name == "freeze-sensor":
             self._frozen, self._freeze_ids = {}, self._sensor_ids
         elif name == "saturate-sensor":
+            self._undo.append(_restorer(emu.netft, "gauges"))
             emu.netft.gauges = lambda fn, ft: [GAUGE_LIMIT] * 6
         elif name == "sensor-status":
+            self._undo.append(_restorer(emu.netft, "status"))
             emu.netft.raise_status(a["bit"])
         elif name == "drive-heartbeat":
-            self._node(f)._set_heartbeat_ms(0)
+            node = self._node(f)
+            ms = round(node.heartbeat_period_s * 1e3)
+            self._undo.append(lambda: node._set_heartbeat_ms(ms))
+            node._set_heartbeat_ms(0)
         elif name == "leave-operational":
             self._node(f).leave_operational()
         elif name == "drive-fault":
@@ -320,12 +328,37 @@ class FaultInjector:
         elif name == "surface-gives-way":
             s = emu.plant.surface
             if s is not None:
+                self._undo.append(lambda: emu.plant.set_surface(s))
                 emu.plant.set_surface(
                     dataclasses.replace(s, stiffness_n_per_m=s.stiffness_n_per_m * a["factor"])
                 )
         elif name == "master-hang":
             self._ignore_rx.add(self._master_hb_id)
             self._trips0 = sum(d.consumer_timeouts for d in emu.drives)
+
+    def clear(self) -> None:
+        """The faults are over: each kind's effect on the emulator undone (drops, delays, the frozen,
+        saturated or flagged sensor, a stopped heartbeat, ignored frames, a failing send, the
+        surface) and the injector taken off the emulator's bus, so a next run (``hman bench soak``)
+        meets a healthy emulator. What a fault did to a drive's own state (FAULT, a quick stop,
+        PRE-OPERATIONAL, a reboot) stays: the master's bring-up clears it (fault reset, NMT start,
+        enable), as on the robot. TPDOs still held back by a delay are dropped, as stale."""
+        while self._undo:
+            self._undo.pop()()
+        self._drops.clear()
+        self._delayed.clear()
+        self._delay, self._frozen, self._freeze_ids = None, None, frozenset()
+        self._ignore_rx.clear()
+        self._garbage.clear()
+        self._error_p, self._send_fail = 0.0, 0
+        emu = self.emulator
+        if emu.faults is self:
+            emu.faults = None
+        if vars(emu.bus).get("send") == self._send_out:
+            if self._had_send:
+                emu.bus.send = self._send
+            else:
+                del emu.bus.send  # the class's own send again
 
     def _deliver_error(self, cls: int, ctrl: int) -> None:
         self._send(error_frame(cls, ctrl))
@@ -378,6 +411,14 @@ class FaultInjector:
         if self._send_fail > 0:
             self._send_fail -= 1
             raise can.CanOperationError("bus-off: no buffer space available", errno.ENOBUFS)
+
+
+def _restorer(obj: Any, name: str) -> Callable[[], None]:
+    """Puts ``obj.name`` back as it is now: the instance's own value, or the class's if it had none."""
+    if name in vars(obj):
+        value = vars(obj)[name]
+        return lambda: setattr(obj, name, value)
+    return lambda: vars(obj).pop(name, None)
 
 
 def safe_now(drives: Sequence[Any]) -> bool:

@@ -11,7 +11,17 @@ from hman_driver.busload import cycle_budget
 from hman_driver.config import load_config
 from hman_driver.robot import Command
 
-from .common import add_bus_args, add_config_args, load, positive_int, positive_seconds, target
+from .common import (
+    UsageError,
+    add_bus_args,
+    add_config_args,
+    check_output_dir,
+    load,
+    non_negative_int,
+    positive_int,
+    positive_seconds,
+    target,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -58,6 +68,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_config_args(fm)
     fm.add_argument("--json", action="store_true")
     fm.set_defaults(func=bench_faults)
+    sk = bsub.add_parser(
+        "soak",
+        help="recorded trials back to back, paced, each with a random fault injected and cleared "
+        "(or none): the matrix's numbers over all of them, the loop's timing, resource drift",
+    )
+    add_config_args(sk)
+    sk.add_argument(
+        "--duration", type=positive_seconds, default=600.0, help="seconds of wall time (default 600)"
+    )
+    sk.add_argument("--seed", type=non_negative_int, default=0, help="the soak's and the emulator's seed")
+    sk.add_argument("--out", metavar="DIR", help="keep every trial's recording here (default: a temp folder)")
+    sk.add_argument("--keep", action="store_true", help="keep the temp folder of recordings (its path is printed)")
+    sk.add_argument("--json", action="store_true")
+    sk.set_defaults(func=bench_soak)
 
 
 def bench_bus(args: argparse.Namespace) -> int:
@@ -144,6 +168,32 @@ def bench_faults(args: argparse.Namespace) -> int:
     rows = fault_matrix.run_matrix(config=args.config)
     print(json.dumps(fault_matrix.as_json(rows)) if args.json else fault_matrix.table(rows))
     return 0 if all(fault_matrix.meets_goal(r) for r in rows) else 1
+
+
+def bench_soak(args: argparse.Namespace) -> int:
+    """Exit 0 when every trial did what it must (docs/faults.md, "Soak"), 1 if one failed, 130
+    after a Ctrl-C (the summary of the trials until then is printed)."""
+    from ..bench import soak
+
+    if args.out is not None:
+        out = check_output_dir(args.out, "--out")
+        old = sorted(out.glob("soak-*.mcap")) if out.is_dir() else []
+        if old:
+            raise UsageError(
+                f"--out {args.out}: holds recordings of an earlier soak ({old[0].name}, …): "
+                "refusing to mix or overwrite them; give an empty or new folder"
+            )
+    load(args)  # a bad --config is one line before anything runs
+    with soak.out_dir(args.out, args.keep) as out:
+        say = None if args.json else (lambda line: print(line, flush=True))
+        result = soak.run_soak(args.duration, seed=args.seed, out=out, config=args.config, say=say)
+        s = soak.summary(result)
+        print(json.dumps(s) if args.json else soak.table(s))
+        if args.out is None and args.keep and not args.json:
+            print(f"recordings kept in {out}")
+    if result.interrupted:
+        return 130
+    return 1 if result.failures or not result.trials else 0
 
 
 def bench_campaign(args: argparse.Namespace) -> int:

@@ -330,14 +330,17 @@ def run_trial(
     say: Callable[[str], None] | None = print,
     model: Model | None = None,
     live: LiveView | None = None,
+    tgt: Target | None = None,
 ) -> TrialRun:
     """One trial exactly as ``hman run`` makes it (target, recorder, set-up, trial, shut-down,
     closing the recording); ``hman campaign`` workers call it too. ``status``: the live status
     line's stream (a terminal), ``say``: the progress lines; ``model``: predict the object at the
     end (recorded as an event before the file closes); ``live``: a started live view fed every
-    cycle. Raises :class:`RunError`."""
+    cycle; ``tgt``: a target that outlives the trial (``hman bench soak``: one emulator for many
+    trials), else one is made from ``args`` for it. Raises :class:`RunError`."""
     dry = getattr(args, "dry_run", False)
-    with stop_signals() as sig, target(args, cfg) as tgt:
+    given = contextlib.nullcontext(tgt) if tgt is not None else None
+    with stop_signals() as sig, given or target(args, cfg) as tgt:
         if say is not None and dry:
             say(
                 f"hman run: dry run via {tgt.description}: drives configured but not enabled, zero torque, "

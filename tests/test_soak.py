@@ -1,0 +1,190 @@
+"""``hman bench soak``: trials back to back on one emulator, each fault injected and cleared.
+
+The 30 s CI version runs in lockstep, flat out (``pace="flat-out"``), while the 10-minute bench
+is paced at 1 kHz. Paced, a loaded 2-CPU machine without SCHED_FIFO cannot keep the loop's rate
+(measured at load 7.5: 11633 deadlines skipped in 11541 cycles, a 4.3 s trial took 12.5 s of
+wall time), so how many trials ran and whether one overran its bound would depend on the
+machine's load. In lockstep a trial gives the same cycles as paced (test_pace_equivalence.py)
+at whatever speed the machine allows: the test is about detecting, clearing and losing nothing.
+The timing summary is printed, not asserted.
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+from pathlib import Path
+
+import can
+import pytest
+
+from hman_driver.config import load_config
+from realtime.bench import soak
+from realtime.cli import main
+from sim_backend import inline_emulator
+from sim_backend.faults import KINDS, install, parse_fault
+
+CI_DURATION_S = 30.0
+#: the deck of this seed: drive-reboot, saturate-sensor, drive-fault, master-hang, no fault — the
+#: trial without a fault comes after the faults that leave the most behind (a rebooted drive, a
+#: drive in FAULT, drives that quick-stopped on their own), so it checks that they were cleared
+CI_SEED = 388
+MAX_FD_GROWTH = 2  # after the first trial (imports, the first recorder process) nothing should grow
+MAX_THREAD_GROWTH = 1
+
+
+def test_a_30_s_soak_detects_clears_and_loses_nothing(tmp_path: Path) -> None:
+    lines: list[str] = []
+    result = soak.run_soak(CI_DURATION_S, seed=CI_SEED, out=tmp_path, pace="flat-out", say=lines.append)
+    s = soak.summary(result)
+    print("\n".join(lines))
+    print(soak.table(s))  # the timing is printed, not asserted
+    trials = result.trials
+    faulted = [t for t in trials if t.kind]
+    assert len(faulted) >= 3 and any(not t.kind for t in trials), lines
+    for t in faulted:
+        assert t.detected, t
+        assert t.condition == KINDS[t.kind].condition, t
+        if t.reaction == "quick_stop":
+            assert t.safe_cycles is not None and t.safe_cycles <= 3, t
+            assert t.exit_code == 1, t
+    for t in trials:
+        assert t.samples_lost == 0, t
+        assert t.failure == "", t
+    assert all(t.status == "completed" and t.exit_code == 0 for t in trials if not t.kind)
+    # every trial was recorded, and the read-back that counted the lost samples found them all
+    assert len(list(tmp_path.glob("soak-*.mcap"))) == len(trials)
+    first, end = result.resources["first"], result.resources["end"]
+    assert end["fds"] - first["fds"] <= MAX_FD_GROWTH, result.resources
+    assert end["threads"] - first["threads"] <= MAX_THREAD_GROWTH, result.resources
+    assert end["children"] == 0, result.resources  # every recorder process was waited for
+    # bounded: no trial starts unless it fits, none runs past its bound
+    assert result.wall_s <= CI_DURATION_S + soak.TRIAL_BOUND_S
+    assert s["failures"] == 0 and s["no_fault"]["completed"] == s["no_fault"]["trials"]
+
+
+def test_a_trial_past_its_bound_is_stopped_in_order_and_is_a_failure_row(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A 2.5 s bound on a trial that takes longer (set-up ~0.5-1.5 s, then ~4200 cycles flat
+    out): the watchdog stops it as Ctrl-C does, the recording keeps every cycle, the row says why
+    it failed, and the soak goes on to its end."""
+    bound = 2.5
+    monkeypatch.setattr(soak, "TRIAL_BOUND_S", bound)
+    monkeypatch.setattr(soak, "FIRST_ESTIMATE_S", 0.01)
+    monkeypatch.setattr(soak, "deck", lambda rng: iter([None]))  # one trial without a fault
+    result = soak.run_soak(0.5, out=tmp_path, pace="flat-out")
+    (t,) = result.trials
+    assert not result.interrupted
+    assert t.failure == f"neither completed nor stopped within its {bound:g} s bound", t
+    assert bound <= t.wall_s <= bound + soak.GRACE_S, t
+    assert t.samples_lost == 0, t
+    if t.status != "error":  # stopped in the loop (on a very slow machine: still in its set-up)
+        assert t.status == "aborted" and t.reason.startswith("interrupted"), t
+        assert 0 < t.cycles < 4000, t
+
+
+def test_the_watchdog_interrupts_a_blocked_main_thread_and_is_quiet_otherwise() -> None:
+    dog = soak.Watchdog(on_hang=lambda: None)
+    never = threading.Event()
+    with pytest.raises(KeyboardInterrupt), dog.bound(0.05):
+        never.wait(5.0)  # a blocking wait: SIGINT to the main thread wakes it
+    assert dog.fired
+    with dog.bound(5.0):
+        pass
+    assert not dog.fired
+
+
+def test_every_kind_and_argument_has_a_draw_the_parser_accepts() -> None:
+    cfg = load_config()
+    rng = random.Random(1)
+    for kind in KINDS:
+        lo, hi = soak.WINDOWS.get(kind, (0.1, soak.LAST_INJECTION_S))
+        for _ in range(50):
+            spec, at = soak.draw_fault(kind, rng, cfg)
+            f = parse_fault(f"{spec}@{at}")  # raises on an argument out of its range
+            assert f.name == kind and lo <= f.at_s <= hi
+    burst = [parse_fault(soak.draw_fault("drop-tpdo", rng, cfg)[0]).args["burst"] for _ in range(200)]
+    assert min(burst) >= 4 * (cfg.safety.max_missed_cycles + 1)  # long enough to be missed cycles
+
+
+#: by hand from the ATI manual summary (docs: /work/shared/docs/ati-netcanoem.md): base 0x68 (the
+#: config's force_sensor.base_id), opcode 0x0 "read strain-gauge data", no data; the reply is two
+#: frames, 0x680 (status u16, sg0, sg2, sg4, big-endian int16) and 0x681 (sg1, sg3, sg5)
+READ_GAUGES = can.Message(arbitration_id=0x680, data=b"", is_extended_id=False)
+SYNC = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)  # CiA 301 default COB-ID
+
+
+def _cycle(bus) -> list[can.Message]:  # type: ignore[no-untyped-def]
+    """One SYNC and one gauge request from the master's side; every frame that came back."""
+    bus.send(SYNC)
+    bus.send(READ_GAUGES)
+    out = []
+    while (msg := bus.recv(0.0)) is not None:
+        out.append(msg)
+    return out
+
+
+def _gauges(frames: list[can.Message]) -> tuple[int, list[int]] | None:
+    """(status, sg0…sg5) of the gauge reply among ``frames`` (None if it did not come)."""
+    first = [bytes(m.data) for m in frames if m.arbitration_id == 0x680 and len(m.data) == 8]
+    second = [bytes(m.data) for m in frames if m.arbitration_id == 0x681 and len(m.data) == 6]
+    if not (first and second):
+        return None
+    a, b = first[-1], second[-1]
+    g = [
+        int.from_bytes(x[i : i + 2], "big", signed=True)
+        for x, i in ((a, 2), (b, 0), (a, 4), (b, 2), (a, 6), (b, 4))
+    ]
+    return int.from_bytes(a[:2], "big"), g
+
+
+def test_clearing_every_fault_leaves_a_healthy_emulator() -> None:
+    cfg = load_config()
+    assert cfg.force_sensor.base_id == 0x68 and cfg.can.sync_cob_id == 0x080  # what the frames above use
+    bus, emu = inline_emulator(cfg, "sponge")
+    bus.set_filters(None)  # every frame the emulator sends
+    try:
+        for node in (1, 2):  # CiA 301 expedited SDO download, 2 bytes: 0x1017:00 = 20 ms
+            emu.handle(
+                can.Message(
+                    arbitration_id=0x600 + node, data=bytes.fromhex("2B17100014000000"), is_extended_id=False
+                )
+            )
+        stiffness = emu.plant.surface.stiffness_n_per_m
+        hb = [d.heartbeat_period_s for d in emu.drives]
+        assert hb == [0.02, 0.02]
+        inj = install(emu, [parse_fault(k) for k in KINDS])  # all of them at once, at 0 s
+        inj.arm()
+        emu.handle(SYNC)  # activates them
+        with pytest.raises(can.CanOperationError):  # bus-off: the master's next send fails
+            bus.send(SYNC)
+        frames = _cycle(bus)
+        assert _gauges(frames) is None  # drop-force: no reply
+        assert any(m.is_error_frame for m in frames)  # error-frame p=1
+        assert any(len(m.data) == 3 for m in frames)  # garbage p=1
+        assert emu.plant.surface.stiffness_n_per_m < stiffness
+        assert emu.drives[0].heartbeat_period_s == 0  # drive-heartbeat (the first drive)
+        inj.clear()
+        assert emu.faults is None and "send" not in vars(emu.bus)  # the injector is off the bus
+        frames = _cycle(bus)
+        reply = _gauges(frames)
+        assert reply is not None, frames
+        status, sg = reply
+        assert status == 0 and max(abs(g) for g in sg) < 32767  # not flagged, not saturated
+        assert _gauges(_cycle(bus)) != reply  # not frozen: the next sample has new noise
+        assert not any(m.is_error_frame or len(m.data) == 3 for m in frames)
+        assert emu.plant.surface.stiffness_n_per_m == stiffness
+        assert [d.heartbeat_period_s for d in emu.drives] == hb
+    finally:
+        bus.shutdown()
+
+
+def test_bench_soak_refuses_an_out_folder_with_an_earlier_soak(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "soak-0001-bus-off.mcap").write_bytes(b"")
+    assert main(["bench", "soak", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "holds recordings of an earlier soak (soak-0001-bus-off.mcap" in err and err[-1] == "\n"
+    assert "Traceback" not in err
