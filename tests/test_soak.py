@@ -25,10 +25,11 @@ from sim_backend import inline_emulator
 from sim_backend.faults import KINDS, install, parse_fault
 
 CI_DURATION_S = 30.0
-#: the deck of this seed: drive-reboot, saturate-sensor, drive-fault, master-hang, no fault — the
-#: trial without a fault comes after the faults that leave the most behind (a rebooted drive, a
-#: drive in FAULT, drives that quick-stopped on their own), so it checks that they were cleared
-CI_SEED = 388
+#: the deck of this seed: leave-operational, no fault, bus-off, drive-reboot, master-hang,
+#: error-frame, freeze-sensor, ignore-torque, drive-fault, garbage, … — the trial without a fault
+#: comes second (it must complete after a drive was taken out of OPERATIONAL), so even a machine
+#: so loaded that only two trials fit in 30 s runs it; an idle one runs about ten
+CI_SEED = 1964
 MAX_FD_GROWTH = 2  # after the first trial (imports, the first recorder process) nothing should grow
 MAX_THREAD_GROWTH = 1
 
@@ -40,18 +41,19 @@ def test_a_30_s_soak_detects_clears_and_loses_nothing(tmp_path: Path) -> None:
     print("\n".join(lines))
     print(soak.table(s))  # the timing is printed, not asserted
     trials = result.trials
-    faulted = [t for t in trials if t.kind]
-    assert len(faulted) >= 3 and any(not t.kind for t in trials), lines
-    for t in faulted:
+    assert trials and trials[0].kind == "leave-operational", lines  # the seed's deck, as above
+    if len(trials) >= 2:
+        assert trials[1].kind == "" and trials[1].status == "completed" and trials[1].exit_code == 0, lines
+    for t in trials:
+        assert t.failure == "", t
+        assert t.samples_lost == 0, t
+        if not t.kind:
+            continue
         assert t.detected, t
         assert t.condition == KINDS[t.kind].condition, t
         if t.reaction == "quick_stop":
             assert t.safe_cycles is not None and t.safe_cycles <= 3, t
             assert t.exit_code == 1, t
-    for t in trials:
-        assert t.samples_lost == 0, t
-        assert t.failure == "", t
-    assert all(t.status == "completed" and t.exit_code == 0 for t in trials if not t.kind)
     # every trial was recorded, and the read-back that counted the lost samples found them all
     assert len(list(tmp_path.glob("soak-*.mcap"))) == len(trials)
     first, end = result.resources["first"], result.resources["end"]

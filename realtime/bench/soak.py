@@ -47,7 +47,9 @@ from ..stats import CycleTimer, Quantiles
 from ..supervisor import REACTIONS
 
 DURATION_S = 600.0
-TRIAL_BOUND_S = 20.0  # wall s per trial: a healthy one takes ~5 s (4.2 s of robot time + set-up)
+#: wall s per trial: a healthy one takes ~5 s on an idle machine (4.2 s of robot time + set-up),
+#: up to 19 s measured flat out at load 14 on 2 CPUs; the bound is for a hang, not for slowness
+TRIAL_BOUND_S = 60.0
 GRACE_S = 10.0  # after the stop at its bound, a trial that has not returned ends the process
 NO_FAULT_PER_DECK = 4  # trials without a fault among each round of the 16 kinds (one in five)
 FIRST_ESTIMATE_S = 6.0  # wall s a trial is expected to take before one has been measured
