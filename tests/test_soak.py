@@ -11,7 +11,9 @@ The timing summary is printed, not asserted.
 
 from __future__ import annotations
 
+import itertools
 import random
+import signal
 import threading
 from pathlib import Path
 
@@ -74,8 +76,9 @@ def test_a_trial_past_its_bound_is_stopped_in_order_and_is_a_failure_row(
     bound = 2.5
     monkeypatch.setattr(soak, "TRIAL_BOUND_S", bound)
     monkeypatch.setattr(soak, "FIRST_ESTIMATE_S", 0.01)
-    monkeypatch.setattr(soak, "deck", lambda rng: iter([None]))  # one trial without a fault
-    result = soak.run_soak(0.5, out=tmp_path, pace="flat-out")
+    monkeypatch.setattr(soak, "deck", lambda rng: itertools.repeat(None))  # trials without a fault
+    # 2 s: time for the emulator's start on a loaded machine; after a trial of 2.5 s no other fits
+    result = soak.run_soak(2.0, out=tmp_path, pace="flat-out")
     (t,) = result.trials
     assert not result.interrupted
     assert t.failure == f"neither completed nor stopped within its {bound:g} s bound", t
@@ -190,3 +193,24 @@ def test_bench_soak_refuses_an_out_folder_with_an_earlier_soak(
     err = capsys.readouterr().err
     assert "holds recordings of an earlier soak (soak-0001-bus-off.mcap" in err and err[-1] == "\n"
     assert "Traceback" not in err
+
+
+def test_bench_soak_refuses_a_duration_no_trial_fits_in(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "soak", "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"hman bench: --duration 1: expected at least {soak.FIRST_ESTIMATE_S:g} s (one trial)\n", err
+
+
+def test_ctrl_c_ends_the_soak_after_the_running_trial_stopped_in_order(tmp_path: Path) -> None:
+    """The user's Ctrl-C (SIGINT to the main thread, 1 s in: in the first trial's set-up or loop)
+    ends the soak: the interrupted trial is not counted as a result, nothing is left running."""
+    main_thread = threading.main_thread().ident
+    timer = threading.Timer(1.0, signal.pthread_kill, (main_thread, signal.SIGINT))
+    timer.start()
+    try:
+        result = soak.run_soak(60.0, seed=CI_SEED, out=tmp_path, pace="flat-out")
+    finally:
+        timer.cancel()
+    assert result.interrupted and result.trials == []
+    assert result.wall_s < 30.0  # not the 60 s asked
+    assert result.resources["end"]["children"] == 0  # the recorder process was closed and waited for

@@ -282,8 +282,8 @@ def run_soak(
     soak.resources["start"] = resources()
     walls: list[float] = []
     cards = deck(rng)
-    with target(base, cfg) as tgt:
-        try:
+    try:
+        with target(base, cfg) as tgt:
             while time.monotonic() + (max(walls) if walls else FIRST_ESTIMATE_S) <= end:
                 kind = next(cards)
                 spec, at = draw_fault(kind, rng, cfg) if kind else (None, None)
@@ -299,8 +299,8 @@ def run_soak(
                 soak.trials.append(t)
                 if len(soak.trials) == 1:
                     soak.resources["first"] = resources()
-        except KeyboardInterrupt:  # the user's, between two trials
-            soak.interrupted = True
+    except KeyboardInterrupt:  # the user's, outside a trial's own handling (between two, at the start)
+        soak.interrupted = True
     soak.resources["end"] = resources()
     soak.wall_s = time.monotonic() - t_start
     return soak

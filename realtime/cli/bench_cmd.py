@@ -183,6 +183,8 @@ def bench_soak(args: argparse.Namespace) -> int:
                 f"--out {args.out}: holds recordings of an earlier soak ({old[0].name}, …): "
                 "refusing to mix or overwrite them; give an empty or new folder"
             )
+    if args.duration < soak.FIRST_ESTIMATE_S:
+        raise UsageError(f"--duration {args.duration:g}: expected at least {soak.FIRST_ESTIMATE_S:g} s (one trial)")
     load(args)  # a bad --config is one line before anything runs
     with soak.out_dir(args.out, args.keep) as out:
         say = None if args.json else (lambda line: print(line, flush=True))
