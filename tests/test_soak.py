@@ -1,6 +1,6 @@
 """``hman bench soak``: trials back to back on one emulator, each fault injected and cleared.
 
-The 30 s CI version runs in lockstep, flat out (``pace="flat-out"``), while the 10-minute bench
+The CI version (25 s, the whole file ~30 s) runs in lockstep, flat out (``pace="flat-out"``), while the 10-minute bench
 is paced at 1 kHz. Paced, a loaded 2-CPU machine without SCHED_FIFO cannot keep the loop's rate
 (measured at load 7.5: 11633 deadlines skipped in 11541 cycles, a 4.3 s trial took 12.5 s of
 wall time), so how many trials ran and whether one overran its bound would depend on the
@@ -26,7 +26,8 @@ from realtime.cli import main
 from sim_backend import inline_emulator
 from sim_backend.faults import KINDS, install, parse_fault
 
-CI_DURATION_S = 30.0
+#: the CI budget of this file is 30 s of wall time: the soak 25 s, the other tests ~6 s
+CI_DURATION_S = 25.0
 #: the deck of this seed: leave-operational, no fault, bus-off, drive-reboot, master-hang,
 #: error-frame, freeze-sensor, ignore-torque, drive-fault, garbage, … — the trial without a fault
 #: comes second (it must complete after a drive was taken out of OPERATIONAL), so even a machine
@@ -36,7 +37,7 @@ MAX_FD_GROWTH = 2  # after the first trial (imports, the first recorder process)
 MAX_THREAD_GROWTH = 1
 
 
-def test_a_30_s_soak_detects_clears_and_loses_nothing(tmp_path: Path) -> None:
+def test_a_short_soak_detects_clears_and_loses_nothing(tmp_path: Path) -> None:
     lines: list[str] = []
     result = soak.run_soak(CI_DURATION_S, seed=CI_SEED, out=tmp_path, pace="flat-out", say=lines.append)
     s = soak.summary(result)
@@ -198,7 +199,9 @@ def test_bench_soak_refuses_an_out_folder_with_an_earlier_soak(
 def test_bench_soak_refuses_a_duration_no_trial_fits_in(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "soak", "--duration", "1"]) == 2
     err = capsys.readouterr().err
-    assert err == f"hman bench: --duration 1: expected at least {soak.FIRST_ESTIMATE_S:g} s (one trial)\n", err
+    assert err == f"hman bench: --duration 1: expected at least {soak.FIRST_ESTIMATE_S:g} s (one trial)\n", (
+        err
+    )
 
 
 def test_ctrl_c_ends_the_soak_after_the_running_trial_stopped_in_order(tmp_path: Path) -> None:
@@ -214,3 +217,57 @@ def test_ctrl_c_ends_the_soak_after_the_running_trial_stopped_in_order(tmp_path:
     assert result.interrupted and result.trials == []
     assert result.wall_s < 30.0  # not the 60 s asked
     assert result.resources["end"]["children"] == 0  # the recorder process was closed and waited for
+
+
+def _trial(**kw: object) -> soak.SoakTrial:
+    base = {"index": 1, "fault": "bus-off", "kind": "bus-off", "at_s": 1.0, "status": "aborted", "reason": ""}
+    ok = {"condition": "bus_off", "detected": True, "detect_cycles": 0, "safe_cycles": 2}
+    return soak.SoakTrial(**{**base, **ok, "reaction": "quick_stop", "exit_code": 1, **kw})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        ({}, ""),
+        ({"detected": False, "exit_code": 0, "status": "completed"}, "not detected"),
+        ({"safe_cycles": 4}, "safe 4 cycles after detection, goal 3"),
+        ({"safe_cycles": None}, "safe None cycles after detection, goal 3"),
+        ({"samples_lost": 7}, "7 recorded samples lost"),
+        ({"exit_code": 3}, "exit code 3, expected 1"),
+        ({"kind": "", "fault": "", "status": "completed", "exit_code": 0}, ""),
+        (
+            {"kind": "", "fault": "", "status": "aborted", "reason": "SafetyStop: x"},
+            "a trial without a fault did not complete: SafetyStop: x",
+        ),
+        (
+            {"kind": "garbage", "reaction": "warn", "safe_cycles": None, "exit_code": 0},
+            "",
+        ),  # a warning goes on
+    ],
+)
+def test_a_trial_fails_for_what_the_soak_must_not_see(change: dict, why: str) -> None:
+    assert soak.judge(_trial(**change)) == why
+
+
+def test_a_soak_whose_trials_cannot_start_stops_after_three(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A bring-up that fails every time (the emulator did not come back) is a failure row each,
+    and after MAX_FAILED_STARTS in a row the soak ends instead of spinning until its duration."""
+    import realtime.cli.run_cmd
+
+    def fails(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("node 1 stays in FAULT after a fault reset")
+
+    monkeypatch.setattr(realtime.cli.run_cmd, "run_trial", fails)
+    result = soak.run_soak(60.0, out=tmp_path, pace="flat-out")
+    assert len(result.trials) == soak.MAX_FAILED_STARTS == 3
+    assert all(
+        t.failure == "did not run: RuntimeError: node 1 stays in FAULT after a fault reset"
+        for t in result.trials
+    )
+    assert (
+        result.gave_up
+        == "3 trials in a row did not run (the last: RuntimeError: node 1 stays in FAULT after a fault reset)"
+    )
+    assert result.wall_s < 30.0

@@ -52,6 +52,7 @@ DURATION_S = 600.0
 TRIAL_BOUND_S = 60.0
 GRACE_S = 10.0  # after the stop at its bound, a trial that has not returned ends the process
 NO_FAULT_PER_DECK = 4  # trials without a fault among each round of the 16 kinds (one in five)
+MAX_FAILED_STARTS = 3  # trials in a row whose bring-up failed: the emulator did not come back, stop
 FIRST_ESTIMATE_S = 6.0  # wall s a trial is expected to take before one has been measured
 LAST_INJECTION_S = 3.5  # the trial ends at ~4.16 s of robot time; the slowest detection takes ~0.2 s
 
@@ -139,22 +140,32 @@ def expected_exit(kind: str) -> int:
 
 
 def judge(t: SoakTrial) -> str:
-    """Why ``t`` failed ("" when it did what it must)."""
+    """Why ``t`` failed ("" when it did what it must): the matrix's goal for a fault (detected,
+    safe within its cycles, nothing lost), a trial without one completed, and the exit code."""
     if t.failure:
         return t.failure
+    if t.kind:
+        row = fault_matrix.Row(
+            fault=t.fault,
+            detected=bool(t.detected),
+            detect_cycles=t.detect_cycles,
+            safe_cycles=t.safe_cycles,
+            reaction=t.reaction,
+            condition=t.condition,
+            final_state="",
+            samples_lost=t.samples_lost,
+            exit_code=t.exit_code if t.exit_code is not None else -1,
+        )
+        if not row.detected:
+            return "not detected"
+        if not fault_matrix.meets_goal(row) and not row.samples_lost:
+            return f"safe {t.safe_cycles} cycles after detection, goal {fault_matrix.SAFE_WITHIN_CYCLES}"
+    elif t.status != "completed":
+        return f"a trial without a fault did not complete: {t.reason}"
     if t.samples_lost:
         return f"{t.samples_lost} recorded samples lost"
     if t.exit_code != expected_exit(t.kind):
         return f"exit code {t.exit_code}, expected {expected_exit(t.kind)}"
-    if not t.kind:
-        return "" if t.status == "completed" else f"a trial without a fault did not complete: {t.reason}"
-    row = fault_matrix.Row(
-        t.fault, bool(t.detected), t.detect_cycles, t.safe_cycles, t.reaction, t.condition, "", 0, 0
-    )
-    if not fault_matrix.meets_goal(row):
-        if not t.detected:
-            return "not detected"
-        return f"safe {t.safe_cycles} cycles after detection, goal {fault_matrix.SAFE_WITHIN_CYCLES}"
     return ""
 
 
@@ -242,6 +253,7 @@ class Soak:
     resources: dict[str, dict[str, float]] = field(default_factory=dict)  # start, first, end
     wall_s: float = 0.0
     interrupted: bool = False  # the user's Ctrl-C ended it early
+    gave_up: str = ""  # why it ended early otherwise (MAX_FAILED_STARTS trials did not run)
 
     @property
     def failures(self) -> list[SoakTrial]:
@@ -299,6 +311,10 @@ def run_soak(
                 soak.trials.append(t)
                 if len(soak.trials) == 1:
                     soak.resources["first"] = resources()
+                last = soak.trials[-MAX_FAILED_STARTS:]
+                if len(last) == MAX_FAILED_STARTS and all(x.status == "error" and x.failure for x in last):
+                    soak.gave_up = f"{MAX_FAILED_STARTS} trials in a row did not run (the last: {t.reason})"
+                    break
     except KeyboardInterrupt:  # the user's, outside a trial's own handling (between two, at the start)
         soak.interrupted = True
     soak.resources["end"] = resources()
@@ -414,6 +430,7 @@ def summary(soak: Soak) -> dict:
         "pace": soak.pace,
         "out": soak.out,
         "interrupted": soak.interrupted,
+        "gave_up": soak.gave_up,
         "trials": len(soak.trials),
         "failures": len(soak.failures),
         "kinds": kinds,
@@ -444,7 +461,8 @@ def table(s: dict) -> str:
     lines = [
         f"soak: {s['trials']} trials in {s['wall_s']:.1f} s of wall time ({s['duration_s']:g} s asked, "
         f"pace {s['pace']}, seed {s['seed']}): {s['failures']} failed"
-        + (" — interrupted (Ctrl-C)" if s["interrupted"] else ""),
+        + (" — interrupted (Ctrl-C)" if s["interrupted"] else "")
+        + (f" — stopped early: {s['gave_up']}" if s["gave_up"] else ""),
         head,
     ]
     for kind, k in s["kinds"].items():
