@@ -13,10 +13,14 @@ time; every fault is injected 1.0 s into the trial, in the indentation.
 
 from __future__ import annotations
 
+import argparse
 import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hman_driver.config import HManConfig
 
 from hman_driver.config.reactions import STOPPING
 
@@ -71,6 +75,44 @@ def run_row(
     return run_fault(spec, config=config, workdir=workdir, seed=seed, reactions=reactions)[0]
 
 
+ACTIONS = ["indentation"]  # each row's trial: the surface search, then a 2 s indentation
+
+
+def trial_args(
+    spec: str | None,
+    path: Path,
+    *,
+    config: str | None = None,
+    seed: int = 0,
+    at_s: float = INJECT_AT_S,
+    pace: str = "flat-out",
+) -> argparse.Namespace:
+    """``hman run``'s parsed options for one row's trial recorded to ``path``: ``spec`` injected
+    ``at_s`` into the trial (None: no fault). ``hman bench soak`` runs the same trial paced."""
+    from .cli import build_parser
+
+    argv = ["run", "--object", "sponge", "--actions", ",".join(ACTIONS), "--indentation-s", "2"]
+    argv += ["--pace", pace, "--record", str(path), "--force", "--seed", str(seed)]
+    if spec is not None:
+        argv += ["--fault", f"{spec}@{at_s}"]
+    if config:
+        argv += ["--config", config]
+    return build_parser("run").parse_args(argv)
+
+
+def trial_config(args: argparse.Namespace, reactions: dict[str, str] | None = None) -> HManConfig:
+    """The config of a row's trial: ``--config`` with the surface :data:`NEAR` and
+    ``reactions`` as ``safety.reactions``."""
+    from .cli.common import load
+    from .cli.run_cmd import overrides_from
+
+    ov = overrides_from(args)
+    ov.update(NEAR)
+    if reactions:
+        ov["safety"] = {"reactions": dict(reactions)}
+    return load(args, ov)
+
+
 def run_fault(
     spec: str,
     *,
@@ -82,36 +124,24 @@ def run_fault(
     """:func:`run_row` and what it looked at: the emulator (its drives after the shutdown; its
     injector's ``at_stop``, the robot when the trial returned) and the recording read back (None
     if it could not be read). ``reactions``: ``safety.reactions`` for this run."""
-    from recognition.recording import load as load_recording
-
-    from .cli import build_parser
-    from .cli.common import load
-    from .cli.run_cmd import overrides_from, run_trial
-    from .supervisor import REACTIONS
+    from .cli.run_cmd import run_trial
 
     name = spec.partition(":")[0].partition("@")[0]
     path = workdir / f"{name}{'-' + '-'.join(sorted(reactions.values())) if reactions else ''}.mcap"
-    argv = [
-        "run",
-        "--object",
-        "sponge",
-        "--actions",
-        "indentation",
-        "--indentation-s",
-        "2",
-        "--pace",
-        "flat-out",
-    ]
-    argv += ["--record", str(path), "--force", "--seed", str(seed), "--fault", f"{spec}@{INJECT_AT_S}"]
-    if config:
-        argv += ["--config", config]
-    args = build_parser("run").parse_args(argv)
-    ov = overrides_from(args)
-    ov.update(NEAR)
-    if reactions:
-        ov["safety"] = {"reactions": dict(reactions)}
-    cfg = load(args, ov)
-    done = run_trial(args, cfg, ["indentation"], say=None)
+    args = trial_args(spec, path, config=config, seed=seed)
+    cfg = trial_config(args, reactions)
+    done = run_trial(args, cfg, ACTIONS, say=None)
+    return measure(spec, done, cfg, path, reactions)
+
+
+def measure(
+    spec: str, done: Any, cfg: HManConfig, path: Path, reactions: dict[str, str] | None = None
+) -> tuple[Row, Any, Any]:
+    """The row of a fault run (``done``: :class:`realtime.cli.run_cmd.TrialRun`, recorded to
+    ``path``), the emulator and the recording read back (None if it could not be read)."""
+    from .supervisor import REACTIONS
+
+    name = spec.partition(":")[0].partition("@")[0]
     result, inj = done.result, done.injector
     fault = inj.faults[0]
     inject = fault.cycle
@@ -139,11 +169,7 @@ def run_fault(
     reaction = done.reaction or REACTIONS.get(condition, "")
     if done.fault and inj.safe_cycle is not None and detect is not None:
         safe = max(0, inj.safe_cycle - detect - (retract_cycles or 0))
-    try:
-        rec = load_recording(path)
-    except Exception:  # a file that cannot be read lost everything
-        rec = None
-    recorded = 0 if rec is None else len(rec)
+    lost, rec = read_back(result, path)
     drives = inj.emulator.drives
     final = ", ".join(f"{d.node_id}:{d.state.name}/{d.nmt_state}" for d in drives)
     timeout_cycles, waited, note = heartbeat_timing(name, cfg, inj, detect)
@@ -157,7 +183,7 @@ def run_fault(
         reaction=reaction if detected else "",
         condition=condition,
         final_state=final,
-        samples_lost=max(0, len(result.series) - recorded),
+        samples_lost=lost,
         exit_code=done.exit_code,
         retract_cycles=retract_cycles,
         timeout_cycles=timeout_cycles,
@@ -192,6 +218,19 @@ def heartbeat_timing(kind: str, cfg: Any, inj: Any, detect: int | None) -> tuple
         f"the {'stop' if kind == 'drive-heartbeat' else 'drives consumer timeout'}"
     )
     return n, waited, note
+
+
+def read_back(result: Any, path: Path) -> tuple[int, Any]:
+    """The trial's cycles (``result``: a TrialResult) missing from its recording at ``path``, and
+    the recording read back (None if it cannot be read: everything is lost then)."""
+    from recognition.recording import load as load_recording
+
+    try:
+        rec = load_recording(path)
+    except Exception:  # a file that cannot be read lost everything
+        rec = None
+    recorded = 0 if rec is None else len(rec)
+    return max(0, len(result.series) - recorded), rec
 
 
 def run_matrix(specs: tuple[str, ...] = MATRIX_FAULTS, *, config: str | None = None) -> list[Row]:

@@ -46,6 +46,11 @@ class TimingSummary:
         )
 
 
+def overran(lateness, compute, period):  # type: ignore[no-untyped-def]
+    """A cycle (or an array of them) ended after the next deadline: floats or numpy arrays."""
+    return lateness + compute > period
+
+
 class CycleTimer:
     """Preallocated per-cycle records: the loop writes three numbers, nothing allocates.
 
@@ -62,12 +67,24 @@ class CycleTimer:
         self.overrun = array("b", bytes(capacity))
         self.n = 0
 
+    @classmethod
+    def of(cls, period_s: float, lateness: np.ndarray, compute: np.ndarray) -> CycleTimer:
+        """A timer holding cycles already measured (e.g. many trials' recorded ``lateness`` and
+        ``compute`` columns, joined), for one :meth:`summary` over all of them."""
+        timer = cls(period_s, max(1, lateness.size))
+        n = timer.n = lateness.size
+        # written through numpy views of the arrays (an array.array slice takes only arrays)
+        np.frombuffer(timer.lateness, dtype=np.float64)[:n] = lateness
+        np.frombuffer(timer.compute, dtype=np.float64)[:n] = compute
+        np.frombuffer(timer.overrun, dtype=np.int8)[:n] = overran(lateness, compute, period_s)
+        return timer
+
     def record(self, lateness: float, compute: float) -> bool:
         """Store one cycle; returns True if it overran (ended after the next deadline)."""
         i = self.n
         if i >= len(self.lateness):
             self._grow()
-        over = lateness + compute > self.period
+        over = overran(lateness, compute, self.period)
         self.lateness[i] = lateness
         self.compute[i] = compute
         self.overrun[i] = over

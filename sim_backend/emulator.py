@@ -70,6 +70,7 @@ class LockstepClock:
         return self._t0 + (self._emu.sim_time - self._s0)
 
 
+
 @dataclass
 class EmulatorStats:
     frames_rx: int = 0
@@ -299,6 +300,20 @@ class Emulator:
         for d in self.drives:
             d.clock = clock
         return clock
+
+    def wall_clock(self) -> None:
+        """Undo :meth:`lockstep` (an emulator that outlives the trial, e.g. ``hman bench soak``'s):
+        the time-driven frames back on the wall clock for the next set-up, which sends no SYNCs.
+        A flat-out run's time is ahead of the wall clock: the drives' schedules (next heartbeat,
+        heartbeats heard, a boot delay) move back by that lead, or each would wait for the wall
+        clock to catch up."""
+        if not isinstance(self.clock, LockstepClock):
+            return
+        lead = self.clock() - time.monotonic()
+        self.clock = time.monotonic
+        for d in self.drives:
+            d.clock = time.monotonic
+            d.shift_time(lead)
 
     # ------------------------------------------------------------------ fault injection
     def inject_drive_fault(self, node_id: int, error_code: int = 0x2310) -> None:

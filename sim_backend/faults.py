@@ -53,6 +53,12 @@ class FaultKind:
     #: a fault found before any trial (``hman check`` plays it from its first frame); not in the
     #: fault matrix, refused by ``hman run`` and ``hman sim``
     preflight_only: bool = False
+    #: further conditions that may catch it first, whichever the timing gives
+    also: tuple[str, ...] = ()
+
+    def caught_by(self, condition: str) -> bool:
+        """Whether ``condition`` is one the supervisor may rightly name for this fault."""
+        return condition == self.condition or condition in self.also
 
 
 def _prob(text: str) -> float:
@@ -162,7 +168,10 @@ KINDS: dict[str, FaultKind] = {
         ),
         # its TPDOs stop at once (PRE-OPERATIONAL: no PDOs), max_missed_cycles later the loop stops;
         # the heartbeat saying PRE-OPERATIONAL comes at the drive's next period (up to 20 ms later)
-        FaultKind("leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "missed_cycles"),
+        # and its heartbeat says PRE-OPERATIONAL (nmt_state), first when it is due within those cycles
+        FaultKind(
+            "leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "missed_cycles", also=("nmt_state",)
+        ),
         FaultKind(
             "drive-fault",
             "a drive faults with an EMCY",
@@ -189,6 +198,8 @@ KINDS: dict[str, FaultKind] = {
         FaultKind("master-hang", "the master's own heartbeat stops (process hang)", (), "emcy"),
     )
 }
+#: the kinds a trial can play (the fault matrix, the soak): all but the preflight's
+TRIAL_KINDS: dict[str, FaultKind] = {k: v for k, v in KINDS.items() if not v.preflight_only}
 
 
 @dataclass
@@ -303,12 +314,15 @@ class FaultInjector:
     _trips0: int | None = None
     at_stop: AtStop | None = None  # the emulated robot when the trial returned, before the shutdown
     heartbeat_sent: dict[int, int] = field(default_factory=dict)  # node → SYNC of its last heartbeat
+    #: what :meth:`clear` calls (in reverse) to put the nodes back as they were before a fault
+    _undo: list[Callable[[], None]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         emu = self.emulator
         self.rng = random.Random(self.seed)
         emu.faults = self
         bus = emu.bus
+        self._had_send = "send" in vars(bus)  # another wrapper installed before this one
         self._send = bus.send  # the end's own send (bound method)
         bus.send = self._send_out  # the drives' canopen network and the sensor both send here
         self._sensor_ids = frozenset(can_id(emu.netft.base, op) for op in (OP_READ_GAUGES, OP_GAUGES_B))
@@ -372,11 +386,16 @@ class FaultInjector:
         elif name == "freeze-sensor":
             self._frozen, self._freeze_ids = {}, self._sensor_ids
         elif name == "saturate-sensor":
+            self._undo.append(_restorer(emu.netft, "gauges"))
             emu.netft.gauges = lambda fn, ft: [GAUGE_LIMIT] * 6
         elif name == "sensor-status":
+            self._undo.append(_restorer(emu.netft, "status"))
             emu.netft.raise_status(a["bit"])
         elif name == "drive-heartbeat":
-            self._node(f)._set_heartbeat_ms(0)
+            node = self._node(f)
+            ms = round(node.heartbeat_period_s * 1e3)
+            self._undo.append(lambda: node._set_heartbeat_ms(ms))
+            node._set_heartbeat_ms(0)
         elif name == "node-missing":
             self._node(f).silent = True
         elif name == "wrong-identity":
@@ -402,12 +421,37 @@ class FaultInjector:
         elif name == "surface-gives-way":
             s = emu.plant.surface
             if s is not None:
+                self._undo.append(lambda: emu.plant.set_surface(s))
                 emu.plant.set_surface(
                     dataclasses.replace(s, stiffness_n_per_m=s.stiffness_n_per_m * a["factor"])
                 )
         elif name == "master-hang":
             self._ignore_rx.add(self._master_hb_id)
             self._trips0 = sum(d.consumer_timeouts for d in emu.drives)
+
+    def clear(self) -> None:
+        """The faults are over: each kind's effect on the emulator undone (drops, delays, the frozen,
+        saturated or flagged sensor, a stopped heartbeat, ignored frames, a failing send, the
+        surface) and the injector taken off the emulator's bus, so a next run (``hman bench soak``)
+        meets a healthy emulator. What a fault did to a drive's own state (FAULT, a quick stop,
+        PRE-OPERATIONAL, a reboot) stays: the master's bring-up clears it (fault reset, NMT start,
+        enable), as on the robot. TPDOs still held back by a delay are dropped, as stale."""
+        while self._undo:
+            self._undo.pop()()
+        self._drops.clear()
+        self._delayed.clear()
+        self._delay, self._frozen, self._freeze_ids = None, None, frozenset()
+        self._ignore_rx.clear()
+        self._garbage.clear()
+        self._error_p, self._send_fail = 0.0, 0
+        emu = self.emulator
+        if emu.faults is self:
+            emu.faults = None
+        if vars(emu.bus).get("send") == self._send_out:
+            if self._had_send:
+                emu.bus.send = self._send
+            else:
+                del emu.bus.send  # the class's own send again
 
     def _deliver_error(self, cls: int, ctrl: int) -> None:
         self._send(error_frame(cls, ctrl))
@@ -474,6 +518,14 @@ class FaultInjector:
         if self._send_fail > 0:
             self._send_fail -= 1
             raise can.CanOperationError("bus-off: no buffer space available", errno.ENOBUFS)
+
+
+def _restorer(obj: Any, name: str) -> Callable[[], None]:
+    """Puts ``obj.name`` back as it is now: the instance's own value, or the class's if it had none."""
+    if name in vars(obj):
+        value = vars(obj)[name]
+        return lambda: setattr(obj, name, value)
+    return lambda: vars(obj).pop(name, None)
 
 
 def safe_now(drives: Sequence[Any]) -> bool:

@@ -16,7 +16,7 @@ from hman_driver.config import load_config
 from hman_driver.config.reactions import STOPPING
 from realtime import fault_matrix
 from realtime.supervisor import REACTIONS
-from sim_backend.faults import KINDS, FaultSpecError, parse_fault
+from sim_backend.faults import KINDS, TRIAL_KINDS, FaultSpecError, parse_fault
 
 
 def test_a_spec_gives_kind_arguments_and_time() -> None:
@@ -70,17 +70,13 @@ def test_the_cli_refuses_a_bad_fault_without_a_traceback() -> None:
 
 def test_the_matrix_covers_every_kind() -> None:
     kinds = {s.partition(":")[0] for s in fault_matrix.MATRIX_FAULTS}
-    assert kinds == {k for k, v in KINDS.items() if not v.preflight_only}  # those: test_deploy_preflight
+    assert kinds == set(TRIAL_KINDS)  # those: test_deploy_preflight
 
 
 #: kinds after which the faulted drive no longer takes its RPDOs (NMT PRE-OPERATIONAL, or deaf to
 #: them): the loop's zero-torque RPDO cannot reach it and it keeps its last torque until the
 #: shutdown's SDO quick stop and disable (checked below, after the shutdown)
 PDO_DEAF = {"leave-operational", "ignore-torque"}
-#: kinds that two conditions may catch first, whichever the timing gives: a drive leaving
-#: OPERATIONAL stops its TPDOs at once (missed_cycles after max_missed_cycles) and says so in its
-#: next heartbeat (nmt_state), which may come first when it is due within those cycles
-EITHER = {"leave-operational": {"missed_cycles", "nmt_state"}}
 CFG = load_config()
 MATRIX_ROWS = [(spec, None) for spec in fault_matrix.MATRIX_FAULTS] + list(fault_matrix.RETRACT_ROWS.items())
 
@@ -103,7 +99,7 @@ def test_every_fault_ends_safe_with_nothing_lost(spec: str, reactions: dict[str,
         assert d.torque_command_nm == 0.0
         assert d.nmt_state == "PRE-OPERATIONAL"
     assert row.detected, row
-    assert row.condition in EITHER.get(kind, {KINDS[kind].condition}), row
+    assert KINDS[kind].caught_by(row.condition), row
     expected = (reactions or {}).get(row.condition, REACTIONS[row.condition])
     assert row.reaction == expected, row  # the reaction actually used: a retract came through
     if row.reaction in STOPPING:

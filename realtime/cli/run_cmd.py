@@ -360,14 +360,17 @@ def run_trial(
     say: Callable[[str], None] | None = print,
     model: Model | None = None,
     live: LiveView | None = None,
+    tgt: Target | None = None,
 ) -> TrialRun:
     """One trial exactly as ``hman run`` makes it (target, recorder, set-up, trial, shut-down,
     closing the recording); ``hman campaign`` workers call it too. ``status``: the live status
     line's stream (a terminal), ``say``: the progress lines; ``model``: predict the object at the
     end (recorded as an event before the file closes); ``live``: a started live view fed every
-    cycle. Raises :class:`RunError`."""
+    cycle; ``tgt``: a target that outlives the trial (``hman bench soak``: one emulator for many
+    trials), else one is made from ``args`` for it. Raises :class:`RunError`."""
     dry = getattr(args, "dry_run", False)
-    with stop_signals() as sig, target(args, cfg) as tgt:
+    given = contextlib.nullcontext(tgt) if tgt is not None else None
+    with stop_signals() as sig, given or target(args, cfg) as tgt:
         if say is not None and dry:
             say(
                 f"hman run: dry run via {tgt.description}: drives configured but not enabled, zero torque, "
@@ -386,7 +389,7 @@ def run_trial(
             say(f"recording to {path}")
         rec_report = None
         with recorder if recorder is not None else contextlib.nullcontext():
-            with tgt.robot(args.config, dry_run=dry) as robot:
+            with lockstep_scope(tgt), tgt.robot(args.config, dry_run=dry) as robot:
                 robot.setup(enable=not dry)
                 if tgt.emulator is not None and args.pace == "flat-out":
                     # heartbeats both ways on the emulator's time: flat out outpaces the wall clock,
@@ -436,6 +439,18 @@ def run_trial(
                 rec_report = recorder.finish(result)
     truth = emulated_truth(tgt)
     return TrialRun(result, wall, rec_report, path, truth, prediction, trial.fault, injector, trial.reaction)
+
+
+@contextlib.contextmanager
+def lockstep_scope(tgt: Target) -> Iterator[None]:
+    """The trial's :meth:`~sim_backend.Emulator.lockstep` (flat out) ends with the trial, after
+    the robot's shutdown: an emulator that outlives it (``hman bench soak``) goes back to the wall
+    clock for the next set-up, which has no SYNCs to advance lockstep time."""
+    try:
+        yield
+    finally:
+        if tgt.emulator is not None:
+            tgt.emulator.wall_clock()
 
 
 @contextlib.contextmanager

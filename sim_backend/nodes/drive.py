@@ -404,6 +404,14 @@ class EmulatedDrive:
             pdo.actuate()
         return pdo.on_sync(t)
 
+    def shift_time(self, seconds: float) -> None:
+        """The drive's clock now reads ``seconds`` less for the same instant (back from lockstep
+        time, :meth:`sim_backend.Emulator.wall_clock`): every time it scheduled moves with it."""
+        self._heartbeat.next_due -= seconds
+        self._consumer.age(seconds)
+        if self._boot_at is not None:
+            self._boot_at -= seconds
+
     def heartbeat_received(self, now: float, node_id: int | None = None) -> None:
         """The consumed heartbeat of ``node_id`` (default: every one watched) arrived at ``now``
         (monotonic s): watching starts or goes on, and a tripped consumer re-arms."""
