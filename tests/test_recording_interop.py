@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 from recorded import record_tap
 
 from recognition.recording import CYCLE_TOPICS, TOPICS, load
+from recognition.recording.gauges import COLUMNS as GAUGE_COLUMNS
 
 TS = Path(__file__).resolve().parent / "mcap_ts"
 
@@ -52,20 +53,27 @@ def test_python_mcap_indexed_reader(recording: Path) -> None:
 def test_ros2_cdr_decoder_reads_every_per_cycle_field_as_our_reader_does(recording: Path) -> None:
     """mcap-ros2-support parses our ros2msg schemas and decodes the CDR batches by itself; every
     per-cycle field, cycle by cycle, equals what recognition.recording.load returns (bit for bit,
-    NaN where NaN). A schema name ROS 2 tools refuse (it once was ``hman.Wrench``) fails here."""
+    NaN where NaN). A schema name ROS 2 tools refuse (it once was ``hman.Wrench``) fails here.
+    The sensor-frame wrench (fx … tz) is an empty sequence in a batch whose gauge frames give it
+    back; where it is written, it equals ours too."""
     import numpy as np
     from mcap_ros2.decoder import DecoderFactory
 
     rec = load(recording)
     got: dict[str, dict[int, dict[str, float]]] = {t.topic: {} for t in CYCLE_TOPICS}
+    left_out = 0
     with recording.open("rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _schema, channel, _message, msg in reader.iter_decoded_messages(topics=list(got)):
             for t in CYCLE_TOPICS:
                 if t.topic != channel.topic:
                     continue
-                for k in range(len(msg.t)):
-                    got[t.topic][msg.first_cycle + k] = {f.name: getattr(msg, f.name)[k] for f in t.fields}
+                n = len(msg.t)
+                fields = [f for f in t.fields if not (f.column in GAUGE_COLUMNS and not len(getattr(msg, f.name)))]
+                left_out += len(t.fields) - len(fields)
+                for k in range(n):
+                    got[t.topic][msg.first_cycle + k] = {f.name: getattr(msg, f.name)[k] for f in fields}
+    assert left_out > 0  # the format's point: the gauge frames carry the sensor-frame wrench
     cycles = rec["cycle"].astype(int).tolist()
     for t in CYCLE_TOPICS:
         assert sorted(got[t.topic]) == cycles, t.topic
@@ -74,8 +82,11 @@ def test_ros2_cdr_decoder_reads_every_per_cycle_field_as_our_reader_does(recordi
                 names = [rec.sequence[int(a)] if a >= 0 else "" for a in rec["action"]]
                 assert [got[t.topic][c][f.name] for c in cycles] == names, f"{t.topic}.{f.name}"
                 continue
-            theirs = np.array([float(got[t.topic][c][f.name]) for c in cycles])
-            ours = np.asarray(rec[f.column or f.name], dtype=float)
+            present = [i for i, c in enumerate(cycles) if f.name in got[t.topic][c]]
+            if f.column not in GAUGE_COLUMNS:
+                assert len(present) == len(cycles), f"{t.topic}.{f.name}"
+            theirs = np.array([float(got[t.topic][cycles[i]][f.name]) for i in present])
+            ours = np.asarray(rec[f.column or f.name], dtype=float)[present]
             assert np.array_equal(theirs, ours, equal_nan=True), f"{t.topic}.{f.name}"
 
 
@@ -142,6 +153,9 @@ def test_typescript_mcap_core_reader(recording: Path) -> None:
     assert first["drives_fresh"] == [bool(v) for v in rec["drives_fresh"][:n]]
     assert ts["first"]["/hman/command"]["action_name"][0] == rec.sequence[int(rec["action"][0])]
     assert ts["first"]["/hman/dekf"]["kappa"] == rec["kappa"][:n].tolist()
+    wrench = ts["first"]["/hman/wrench"]  # F⊥ to plot; fx … tz left to the gauge frames
+    assert wrench["force_normal"] == rec["f_n"][:n].tolist()
+    assert all(wrench[f] == [] for f in ("fx", "fy", "fz", "tx", "ty", "tz"))
     for t in TOPICS:
         if t.per_cycle:
             assert ts["samples"][t.topic] == len(rec)  # every cycle, in the batches

@@ -142,6 +142,19 @@ def test_loaded_columns_equal_the_loop_records(run: Run) -> None:
     assert np.all(np.isfinite(run.rec["qd1"]))
 
 
+def test_the_sensor_frame_wrench_comes_back_from_the_gauge_frames(run: Run) -> None:
+    """The recorder left fx … tz out of every batch (the gauge frames give them back); the reader
+    recomputes them on first use, without being asked for the frames, equal to the loop's."""
+    st = run.rec.status
+    assert st is not None and st["recorder"]["wrench_batches_written"] == 0
+    assert st["recorder"]["wrench_batches_from_gauges"] == run.rec.counts["/hman/wrench"]
+    rec = load(run.path)
+    assert rec.frames is None and rec.gauge_rows is not None and rec.gauge_rows.size == len(rec)
+    for name in ("fx", "fy", "fz", "tx", "ty", "tz"):
+        np.testing.assert_array_equal(rec[name], run.result.series[name], err_msg=name)
+    assert rec.gauge_rows is None  # computed once
+
+
 def test_log_times_are_the_first_cycles_wall_clock(run: Run) -> None:
     """A batch's log time is its first cycle's wall clock; every cycle's is in `wall`."""
     with run.path.open("rb") as f:

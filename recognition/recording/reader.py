@@ -18,12 +18,16 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader, make_reader
 from mcap.summary import Summary
 
+from .gauges import COLUMNS as GAUGE_COLUMNS
+from .gauges import METADATA_KEY as GAUGE_METADATA_KEY
+from .gauges import GaugeWrench
 from .schema import (
     CAN_FRAME,
     CONTEXT,
     CYCLE_TOPICS,
     EVENTS,
     FORMAT_VERSION,
+    FROM_GAUGES,
     META_STATUS,
     META_TRIAL,
     READABLE_VERSIONS,
@@ -149,9 +153,39 @@ class Recording:
     taps: list[dict[str, Any]] = field(default_factory=list)  # every tap's /hman/restitution
     status: dict[str, Any] | None = None
     frames: list[tuple[float, int, float, int, bool, bytes]] | None = None
+    #: rows whose sensor-frame wrench (fx … tz) the file left to the gauge frames: recomputed
+    #: from /hman/can on first use of one of those columns (recognition never needs them)
+    gauge_rows: np.ndarray | None = None
 
     def __getitem__(self, name: str) -> np.ndarray:
+        if self.gauge_rows is not None and name in GAUGE_COLUMNS:
+            self._fill_gauge_columns()
         return self.columns[name]
+
+    def _fill_gauge_columns(self) -> None:
+        """fx … tz of the rows in :attr:`gauge_rows` from the file's gauge frames."""
+        gauge = GaugeWrench.from_metadata(self.trial)
+        if gauge is None:
+            raise RecordingError(
+                self.path,
+                f"its sensor-frame wrench is left to the gauge frames, but the hman.trial metadata "
+                f"lacks a valid {GAUGE_METADATA_KEY}",
+                "the file is damaged",
+            )
+        frames = self.frames if self.frames is not None else _read_frames(self.path, self.period_s)
+        cycles = self.columns["cycle"].astype(np.int64)
+        rows = self.gauge_rows
+        self.gauge_rows = None
+        if cycles.size == 0:
+            return
+        c0 = int(cycles[0])
+        ids = (gauge.first_id, gauge.second_id)
+        wanted = [(c, i, rx, d) for _, c, _, i, rx, d in frames if i in ids]
+        w = gauge.cycles(c0, int(cycles[-1]) - c0 + 1, wanted)[cycles - c0]
+        for k, name in enumerate(GAUGE_COLUMNS):
+            col = np.array(self.columns[name], dtype=float)
+            col[rows] = w[rows, k]
+            self.columns[name] = col
 
     def __contains__(self, name: str) -> bool:
         return name in self.columns
@@ -238,6 +272,20 @@ def _messages(
         ) from None
 
 
+def _read_frames(path: Path, period_s: float) -> list[tuple[float, int, float, int, bool, bytes]]:
+    """The CAN frames of a finished recording, in cycle order."""
+    out: list[tuple[float, int, float, int, bool, bytes]] = []
+    with path.open("rb") as f:
+        reader, _ = open_indexed(path, f)
+        for topic, msg, _ in _messages(path, reader, [CAN_FRAME.topic]):
+            try:
+                out.extend(decode_can_frames(msg, period_s))
+            except ValueError as exc:
+                raise RecordingError(path, f"a message on {topic} does not follow the HMan format ({exc})") from None
+    out.sort(key=lambda fr: fr[1])
+    return out
+
+
 def load(path: str | Path, *, frames: bool = False) -> Recording:
     """Load a finished recording (``frames=True`` also loads the raw CAN frames)."""
     p = Path(path)
@@ -293,7 +341,10 @@ def load(path: str | Path, *, frames: bool = False) -> Recording:
     taps.sort(key=lambda m: m.get("tap", 0))
     if frame_list is not None:
         frame_list.sort(key=lambda f: f[1])  # by cycle (stable: each cycle's frames stay in order)
-    return Recording(
+    columns = _assemble(per_topic)
+    from_gauges = columns.pop(FROM_GAUGES, None)
+    gauge_rows = None if from_gauges is None else np.flatnonzero(from_gauges > 0)
+    rec = Recording(
         path=p,
         metadata=metadata,
         attachments={a.name: a.data for a in atts},
@@ -301,11 +352,13 @@ def load(path: str | Path, *, frames: bool = False) -> Recording:
         counts=counts,
         start_ns=stats.message_start_time,
         end_ns=stats.message_end_time,
-        columns=_assemble(per_topic),
+        columns=columns,
         events=events,
         context=sorted(context, key=lambda m: m["cycle"]),
         restitution=taps[0] if taps else None,
         taps=taps,
         status=status,
         frames=frame_list,
+        gauge_rows=gauge_rows if gauge_rows is not None and gauge_rows.size else None,
     )
+    return rec

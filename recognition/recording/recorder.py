@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .gauges import METADATA_KEY as GAUGE_METADATA_KEY
+from .gauges import GaugeWrench
 from .handoff import BACKLOG_CYCLES, HANDOFF_CYCLES, HandoffBuffer
 from .sinks import RobotSink, TrialSink
 from .spawn import RecorderError, RecorderProcess
@@ -347,4 +349,8 @@ def sensor_metadata(robot: Any) -> dict[str, str]:
     """What the force sensor's set-up read (serial, firmware, calibration slot, counts per unit,
     units), for the ``hman.trial`` record; empty before set-up or without a robot."""
     info = getattr(getattr(robot, "netft", None), "info", None)
-    return info.metadata() if info is not None else {}
+    out = info.metadata() if info is not None else {}
+    gauge = GaugeWrench.of_robot(robot)
+    if gauge is not None:  # what the reader needs to recompute fx … tz from the gauge frames
+        out[GAUGE_METADATA_KEY] = gauge.to_json()
+    return out

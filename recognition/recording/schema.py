@@ -29,10 +29,12 @@ from estimation.restitution import RestitutionResult
 
 from .cdr import Encoder as CdrEncoder
 from .cdr import Member, decode, msg_definition
+from .gauges import COLUMNS as GAUGE_COLUMNS
 
-FORMAT_VERSION = "2"
-#: the formats this package reads (version 1, per-cycle JSON, is refused with that said)
-READABLE_VERSIONS = ("2",)
+FORMAT_VERSION = "3"
+#: the formats this package reads (version 1, per-cycle JSON, is refused with that said; version 2
+#: is version 3 with the sensor-frame wrench always written out)
+READABLE_VERSIONS = ("2", "3")
 SCHEMA_ENCODING = "jsonschema"  # the JSON topics
 MESSAGE_ENCODING = "json"
 BATCH_SCHEMA_ENCODING = "ros2msg"  # the batched topics
@@ -129,17 +131,26 @@ ROBOT_STATE = Topic(
     per_cycle=True,
 )
 
+#: the sensor-frame wrench columns are left out (empty) of a batch whose gauge frames give them back
+_FROM_GAUGES = "empty in a batch where /hman/can's gauge frames give it back bit for bit (recognition.recording.gauges)"
+
 WRENCH = Topic(
     "/hman/wrench",
     "hman/msg/Wrench",  # a ROS 2 type name (package/msg/Type): the CDR schema is ros2msg
     "Measured wrench: the raw (biased) sensor-frame sample and the contact force in the finger frame.",
     (
-        _f("fx", "fx", "N", "sensor-frame force x (null if no sample arrived this cycle)"),
-        _f("fy", "fy", "N", "sensor-frame force y"),
-        _f("fz", "fz", "N", "sensor-frame force z"),
-        _f("tx", "tx", "N·m", "sensor-frame torque x"),
-        _f("ty", "ty", "N·m", "sensor-frame torque y"),
-        _f("tz", "tz", "N·m", "sensor-frame torque z"),
+        _f(
+            "fx",
+            "fx",
+            "N",
+            "sensor-frame force x = C·(sg − bias) (NaN if no sample arrived this cycle); "
+            f"{_FROM_GAUGES}",
+        ),
+        _f("fy", "fy", "N", f"sensor-frame force y; {_FROM_GAUGES}"),
+        _f("fz", "fz", "N", f"sensor-frame force z; {_FROM_GAUGES}"),
+        _f("tx", "tx", "N·m", f"sensor-frame torque x; {_FROM_GAUGES}"),
+        _f("ty", "ty", "N·m", f"sensor-frame torque y; {_FROM_GAUGES}"),
+        _f("tz", "tz", "N·m", f"sensor-frame torque z; {_FROM_GAUGES}"),
         _f("force_normal", "f_n", "N", "contact force f⊥ on the object (held from the last sample if none)"),
         _f("force_tangential", "f_t", "N", "contact force f∥"),
         _f(
@@ -586,10 +597,14 @@ class CycleBatchEncoder:
         ]
 
     def encode(
-        self, rows: np.ndarray, first_cycle: int, derived: Mapping[str, Any]
+        self,
+        rows: np.ndarray,
+        first_cycle: int,
+        derived: Mapping[str, Any],
+        omit: frozenset[str] = frozenset(),
     ) -> list[tuple[str, bytes]]:
         """(topic, message) for the batch; ``derived`` holds the derived fields (arrays, or a
-        list of str for a string field) by name."""
+        list of str for a string field) by name; the columns in ``omit`` go as empty sequences."""
         t = np.ascontiguousarray(rows[:, self.i_t])
         out = []
         for topic, fields in self.plan:
@@ -598,7 +613,9 @@ class CycleBatchEncoder:
             e.array("float64", t)
             for f, i in fields:
                 v = rows[:, i] if i is not None else derived[f.name]
-                if f.kind == "string":
+                if f.column in omit:
+                    e.array(_ROS_TYPE[f.kind], _EMPTY)
+                elif f.kind == "string":
                     e.strings(v)
                 else:
                     e.array(_ROS_TYPE[f.kind], _typed(f.kind, np.asarray(v, dtype=float)))
@@ -607,6 +624,9 @@ class CycleBatchEncoder:
 
 
 _MEMBERS: dict[str, tuple[Member, ...]] = {}
+_EMPTY = np.zeros(0)
+#: the decoded batch's marker of cycles whose sensor-frame wrench was left out (see .gauges)
+FROM_GAUGES = "_wrench_from_gauges"
 
 
 def decode_batch(topic: str, data: bytes | memoryview) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -623,9 +643,14 @@ def decode_batch(topic: str, data: bytes | memoryview) -> tuple[np.ndarray, dict
         if f.kind == "string":
             continue
         v = raw[f.name]
-        if v.size != n:
+        if v.size == 0 and n and f.column in GAUGE_COLUMNS:  # left out: the reader recomputes it
+            out[FROM_GAUGES] = np.ones(n)
+            v = np.full(n, np.nan)
+        elif v.size != n:
             raise ValueError(f"{topic}: field {f.name} has {v.size} values for {n} cycles")
         out[f.column or f.name] = v.astype(float) if f.kind != "number" else v
+    if t is WRENCH and FROM_GAUGES not in out:
+        out[FROM_GAUGES] = np.zeros(n)
     return np.arange(raw["first_cycle"], raw["first_cycle"] + n, dtype=np.int64), out
 
 

@@ -18,6 +18,8 @@ from typing import Any, BinaryIO
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from .gauges import COLUMNS as GAUGE_COLUMNS
+from .gauges import GaugeWrench, same_bits
 from .schema import (
     BATCH_CYCLES,
     CAN_FRAME,
@@ -41,6 +43,8 @@ from .schema import (
     to_ns,
 )
 from .wire import FL_RX
+
+GAUGE_SET = frozenset(GAUGE_COLUMNS)
 
 CONTACT_DEBOUNCE = 10  # cycles a contact change must persist before it becomes an event
 
@@ -69,6 +73,7 @@ class RecordingWriter:
         self.cycles = self.frames = self.events = self.messages = 0
         self.events_from_loop = 0
         self.taps = 0  # restitution messages written
+        self.wrench_from_gauges = self.wrench_written = 0  # batches without / with fx … tz
         self.lag_max = 0.0
         self.flush_max = 0.0
         self.missing: list[tuple[int, int]] = []  # gaps in the loop's sequence numbers
@@ -94,6 +99,8 @@ class RecordingWriter:
             idx["contact"],
         )
         self.i_fn = idx["f_n"]
+        self.i_gauge = [idx[c] for c in GAUGE_COLUMNS]
+        self.gauge = GaugeWrench.from_metadata(info["metadata"])
         self.qd = tuple(float(x) for x in info.get("motor_velocity_matrix", (0.0, 0.0, 0.0, 0.0)))
         self.sequence: list[str] = list(info.get("sequence", ()))
         meta = {k: str(v) for k, v in info["metadata"].items()}
@@ -182,13 +189,25 @@ class RecordingWriter:
         if self.batch_rows:
             rows = np.asarray(self.batch_rows, dtype=float)
             log_ns = to_ns(float(rows[0, self.i_wall]))
-            for topic, data in self.encoder.encode(rows, self.batch_first, self._derived(rows)):
+            omit = self._gauge_omit(rows)
+            for topic, data in self.encoder.encode(rows, self.batch_first, self._derived(rows), omit):
                 self._add_bytes(topic, data, log_ns)
         else:  # frames after the last cycle only
             log_ns = to_ns(self.batch_frames[0][1])
         if self.batch_frames:
             self._add_bytes(CAN_FRAME.topic, can_frames_message(self.batch_frames), log_ns)
         self.batch_rows, self.batch_flags, self.batch_frames = [], [], []
+
+    def _gauge_omit(self, rows: np.ndarray) -> frozenset[str]:
+        """The sensor-frame wrench columns when the batch's gauge frames give them back bit for
+        bit (the reader recomputes them: ~12 % of the file), else nothing."""
+        if self.gauge is not None:
+            frames = [(c, i, rx, d) for c, _, i, rx, d in self.batch_frames]
+            if same_bits(self.gauge.cycles(self.batch_first, len(rows), frames), rows[:, self.i_gauge]):
+                self.wrench_from_gauges += 1
+                return GAUGE_SET
+        self.wrench_written += 1
+        return frozenset()
 
     def _derived(self, rows: np.ndarray) -> dict[str, Any]:
         """The fields the recorder derives, for a batch (the same double arithmetic as the loop)."""
@@ -350,6 +369,8 @@ class RecordingWriter:
             out[f"{k}_sent"] = handed
             out[f"{k}_dropped"] = dropped
             out[f"{k}_missing"] = max(0, handed - dropped - out[f"{k}_received"])
+        out["wrench_batches_from_gauges"] = self.wrench_from_gauges
+        out["wrench_batches_written"] = self.wrench_written
         out["lag_max_ms"] = round(self.lag_max * 1e3, 3)
         out["flush_max_ms"] = round(self.flush_max * 1e3, 3)
         out["backlog_max"] = int(sent.get("backlog_max", 0))
