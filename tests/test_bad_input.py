@@ -188,6 +188,7 @@ def cli_cases(tmp: Path) -> list[tuple[list[str], str]]:
         (["run", "--actions", ","], "--actions"),
         (["run", "--pace", "flat-out", "--interface", "socketcan", "--channel", "can0"], "--pace"),
         (["run", "--interface", "socketcan"], "--channel"),
+        (["run", "--pace", "realtime", "--record-in-process"], "--record-in-process"),
         (["check", "--interface", "socketcan"], "--channel"),
         (["run", "--object", "nosuch"], "--object"),
         (["run", "--record", "/proc/hman/x.mcap"], "--record"),

@@ -30,7 +30,7 @@ pytestmark = pytest.mark.slow
 class Run:
     """`hman run … --record PATH --progress S` in its own session, stdout read by a thread."""
 
-    def __init__(self, tmp: Path, pace: str, actions: str = "tap,indentation") -> None:
+    def __init__(self, tmp: Path, pace: str, actions: str = "tap,indentation", *extra: str) -> None:
         self.path = tmp / "run.mcap"
         cmd = [
             sys.executable,
@@ -49,6 +49,7 @@ class Run:
             "0.01",
             "--config",
             str(relaxed_config(tmp / "cfg")),
+            *extra,
         ]
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         self.p = subprocess.Popen(
@@ -109,11 +110,14 @@ def _recover(src: Path, dst: Path, capsys: pytest.CaptureFixture[str]) -> str:
     return capsys.readouterr().out
 
 
-@pytest.mark.parametrize("pace", ["realtime", "flat-out"])
+@pytest.mark.parametrize(
+    "pace, extra", [("realtime", ()), ("flat-out", ()), ("flat-out", ("--record-in-process",))]
+)
 def test_sigkill_mid_run_is_recovered_up_to_the_last_flush(
-    tmp_path: Path, pace: str, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, pace: str, extra: tuple[str, ...], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    run = Run(tmp_path, pace)
+    """(With ``--record-in-process`` there is one process: the kill is the loop's and the writer's.)"""
+    run = Run(tmp_path, pace, "tap,indentation", *extra)
     run.wait_for(t_min=0.6, grown_by=150_000)
     kill_wall = time.time()
     os.killpg(run.p.pid, signal.SIGKILL)  # the loop and the recorder process: nothing closes the file

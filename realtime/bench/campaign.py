@@ -21,6 +21,7 @@ is why the CPU-time totals are printed beside them.
 from __future__ import annotations
 
 import contextlib
+import math
 import resource
 import tempfile
 import time
@@ -41,7 +42,7 @@ STAGES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("emulated force sensor", "sim_backend.nodes.netft:EmulatedNetFt", ("on_frame",)),
     ("emulator dispatch", "sim_backend.emulator:Emulator", ("handle", "poll")),
     ("bus/codecs (master)", "hman_driver.robot:HMan", ("sync", "read", "write")),
-    ("estimator", "estimation.dekf:DualEKF", ("step",)),
+    ("estimator", "estimation.dekf:DualEKF", ("step", "predict", "update_position", "update_force")),
     ("estimator", "estimation.restitution:RestitutionEstimator", ("update",)),
     ("controller + actions", "realtime.controller:InteractionController", ("__call__",)),
     ("supervisor", "realtime.supervisor:Supervisor", ("check",)),
@@ -137,9 +138,10 @@ def _cpu_s() -> tuple[float, float]:
 
 
 def _run(
-    obj: str, trial: int, seed: int, path: Path | None, config: str | None
+    obj: str, trial: int, seed: int, path: Path | None, config: str | None, in_process: bool = False
 ) -> tuple[Any, float, float, float]:
-    """One trial as ``hman campaign`` runs it; returns (TrialRun, wall s, own CPU s, recorder CPU s)."""
+    """One trial as ``hman campaign`` runs it; returns (TrialRun, wall s, own CPU s, recorder CPU s).
+    ``in_process``: ``--record-in-process`` (the file written in this process, no recorder process)."""
     from ..campaign import TrialSpec
     from ..cli import campaign_cmd, run_cmd
     from ..cli.common import load
@@ -149,6 +151,8 @@ def _run(
     if path is None:
         i = argv.index("--record")
         argv[i : i + 2] = ["--no-record"]
+    elif in_process:
+        argv.append("--record-in-process")
     args = campaign_cmd.run_args(argv)
     cfg = load(args, run_cmd.overrides_from(args))
     cpu0, kids0 = _cpu_s()
@@ -164,14 +168,17 @@ def _cycles(done: Any) -> int:
     return len(done.result.series)
 
 
-def bench(obj: str = "sponge", trial: int = 0, seed: int = 0, config: str | None = None) -> dict[str, Any]:
-    """The three runs described in the module docstring, as one dict."""
+def bench(
+    obj: str = "sponge", trial: int = 0, seed: int = 0, config: str | None = None, in_process: bool = False
+) -> dict[str, Any]:
+    """The three runs described in the module docstring, as one dict (``in_process``: the
+    recorded runs write the file in the loop's process, ``hman run --record-in-process``)."""
     from recognition.recording import load as load_recording
 
-    out: dict[str, Any] = {"object": obj, "trial": trial, "seed": seed}
+    out: dict[str, Any] = {"object": obj, "trial": trial, "seed": seed, "in_process": in_process}
     with tempfile.TemporaryDirectory(prefix="hman-bench-campaign-") as tmp:
         path = Path(tmp) / f"{obj}-t{trial:02d}.mcap"
-        done, wall, cpu, rec_cpu = _run(obj, trial, seed, path, config)
+        done, wall, cpu, rec_cpu = _run(obj, trial, seed, path, config, in_process)
         robot_s = float(done.result.series["t"][-1]) if _cycles(done) else 0.0
         size = path.stat().st_size if path.exists() else 0
         t0 = time.perf_counter()
@@ -194,14 +201,17 @@ def bench(obj: str = "sponge", trial: int = 0, seed: int = 0, config: str | None
     }
     out["stages"] = _stage_run(obj, trial, seed, None, config)
     with tempfile.TemporaryDirectory(prefix="hman-bench-campaign-") as tmp:
-        rec = _stage_run(obj, trial, seed, Path(tmp) / "staged.mcap", config)
+        rec = _stage_run(obj, trial, seed, Path(tmp) / "staged.mcap", config, in_process)
     out["recorder_loop_side_us_per_cycle"] = rec["us_per_cycle"].get("recorder (loop side)", 0.0)
     out["recorded_cycle_us"] = rec["cycle_us"]
+    out["recorded_cycle_cpu_us"] = rec["cycle_cpu_us"]
     out["timer_overhead_us_per_call"] = 1e6 * StageTimer().overhead_s()
     return out
 
 
-def _stage_run(obj: str, trial: int, seed: int, path: Path | None, config: str | None) -> dict[str, Any]:
+def _stage_run(
+    obj: str, trial: int, seed: int, path: Path | None, config: str | None, in_process: bool = False
+) -> dict[str, Any]:
     """One trial with the stage timers in; µs per cycle per stage (the loop's rest included)."""
     from ..trial import Trial
 
@@ -219,7 +229,7 @@ def _stage_run(obj: str, trial: int, seed: int, path: Path | None, config: str |
     Trial.run = timed_run  # type: ignore[method-assign]
     try:
         with timer.installed():
-            done, _, _, _ = _run(obj, trial, seed, path, config)
+            done, _, _, _ = _run(obj, trial, seed, path, config, in_process)
     finally:
         Trial.run = real_run  # type: ignore[method-assign]
     n = max(1, _cycles(done))
@@ -238,12 +248,17 @@ def _stage_run(obj: str, trial: int, seed: int, path: Path | None, config: str |
 
 def table(r: dict[str, Any]) -> str:
     rec, st = r["recorded"], r["stages"]
+    inline = r.get("in_process", False)
+    how = "recorded in the loop's process" if inline else "recorded by a recorder process"
+    per_cycle = 1e6 / max(1, rec["cycles"])
     lines = [
-        f"campaign trial: {r['object']} trial {r['trial']} seed {r['seed']}, recorded, {rec['status']}: "
+        f"campaign trial: {r['object']} trial {r['trial']} seed {r['seed']}, {how}, {rec['status']}: "
         f"{rec['cycles']} cycles = {rec['robot_s']:.2f} s of robot time",
         f"  wall {rec['wall_s']:.2f} s → {rec['trial_s_per_wall_s']:.2f} trial-s per wall-s; CPU {rec['cpu_s']:.2f} s "
         f"(loop process) + {rec['recorder_cpu_s']:.2f} s (recorder process) → {rec['trial_s_per_cpu_s']:.2f} "
         "trial-s per CPU-s",
+        f"  CPU per cycle: {rec['cpu_s'] * per_cycle:.1f} µs loop process + {rec['recorder_cpu_s'] * per_cycle:.1f} µs "
+        "recorder process (set-up, shut-down and the file's closing included)",
         f"  recording {rec['bytes'] / 1e6:.2f} MB = {rec['mb_per_min']:.1f} MB per minute of robot time; decode "
         f"{rec['decode_wall_s']:.2f} s wall, {rec['decode_cpu_s']:.2f} s CPU",
         f"per-cycle cost by stage (not recorded; wall µs per cycle, timers in; cycle {st['cycle_us']:.1f} µs wall, "
@@ -260,7 +275,8 @@ def table(r: dict[str, Any]) -> str:
         lines.append(f"  {k:34s} {v:7.1f} µs  {v * cpu_scale:7.1f} µs  {100 * v / total:5.1f} %{tail}")
     lines.append(
         f"  recorder (loop side), recorded run  {r['recorder_loop_side_us_per_cycle']:7.1f} µs "
-        f"(recorded cycle {r['recorded_cycle_us']:.1f} µs wall)"
+        f"(recorded cycle {r['recorded_cycle_us']:.1f} µs wall, {r.get('recorded_cycle_cpu_us', math.nan):.1f} µs "
+        "CPU of the loop's process)"
     )
     lines.append(
         f"  timer overhead ≈ {r['timer_overhead_us_per_call']:.2f} µs per wrapped call (included in the stages); "

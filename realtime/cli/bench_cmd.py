@@ -49,6 +49,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cp.add_argument("--object", default="sponge", help="object of config/objects.yaml (default: %(default)s)")
     cp.add_argument("--trial", type=int, default=0, help="trial index (default: %(default)s)")
     cp.add_argument("--seed", type=int, default=0, help="emulator seed (default: %(default)s)")
+    cp.add_argument(
+        "--record-in-process",
+        action="store_true",
+        help="record as `hman run --record-in-process` does: no recorder process, the file written by the loop's",
+    )
     cp.add_argument("--json", action="store_true")
     cp.set_defaults(func=bench_campaign)
     fm = bsub.add_parser(
@@ -159,6 +164,6 @@ def bench_campaign(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    r = campaign.bench(args.object, args.trial, args.seed, args.config)
+    r = campaign.bench(args.object, args.trial, args.seed, args.config, in_process=args.record_in_process)
     print(json.dumps(r) if args.json else campaign.table(r))
     return 0 if r["recorded"]["status"] == "completed" else 1

@@ -68,6 +68,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--no-record", action="store_true", help="do not record the trial")
     p.add_argument("--force", action="store_true", help="overwrite the --record file if it exists")
     p.add_argument(
+        "--record-in-process",
+        action="store_true",
+        help="with --pace flat-out: write the recording in this process, without a recorder process "
+        "(what the campaign's workers may use; a SIGKILL then leaves a file for `hman recover`)",
+    )
+    p.add_argument(
         "--model",
         metavar="MODEL",
         help="end the trial with the object a `hman recognise fit` model predicts from its estimates "
@@ -227,6 +233,7 @@ def make_recorder(
         blocking=args.pace == "flat-out",  # nobody waits on a deadline: back-pressure, never drop
         loop_cpu=cfg.loop.cpu,
         rt_priority=recorder_priority(cfg) if args.pace == "realtime" else 0,
+        in_process=args.pace == "flat-out" and getattr(args, "record_in_process", False),
     )
     return rec.start()
 
@@ -461,6 +468,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(
             f"--pace flat-out is for the emulator (built in, virtual or vcan); on {args.interface} "
             f"{args.channel} the robot runs in real time (--pace realtime)"
+        )
+    if getattr(args, "record_in_process", False) and args.pace != "flat-out":
+        raise UsageError(
+            "--record-in-process is for --pace flat-out: at real-time pace the recording is written by "
+            "its own process, off the loop's CPU"
         )
     if args.record:
         check_output_file(args.record, "--record")

@@ -129,6 +129,28 @@ class GaugeWrench:
         return np.array(out, dtype=float).reshape(n, 6)
 
 
+def wrench_of_frames(
+    gauge: GaugeWrench,
+    first_cycle: int,
+    n: int,
+    cycle: np.ndarray,
+    ids: np.ndarray,
+    rx: np.ndarray,
+    dlc: np.ndarray,
+    data: np.ndarray,
+) -> np.ndarray:
+    """:meth:`GaugeWrench.cycles` of frames given as arrays (``data`` k × 8), in bus order: only
+    the sensor's request and gauge frames become Python objects."""
+    sel = np.flatnonzero((ids == gauge.first_id) | (ids == gauge.second_id))
+    frames = [
+        (c, i, bool(r), data[k, : min(d, 8)].tobytes())
+        for k, c, i, r, d in zip(
+            sel.tolist(), cycle[sel].tolist(), ids[sel].tolist(), rx[sel].tolist(), dlc[sel].tolist(), strict=True
+        )
+    ]
+    return gauge.cycles(first_cycle, n, frames)
+
+
 def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
     """Equal bit for bit (NaN payloads and signed zeros included)."""
     a, b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)

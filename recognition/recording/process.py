@@ -86,15 +86,17 @@ class Decoder:
         """Handle every complete record in ``buf``; return the bytes consumed."""
         pos, n = 0, len(buf)
         w = self.w
-        frame, event, control = wire.FRAME, wire.EVENT, wire.CONTROL
+        event, control, fsize = wire.EVENT, wire.CONTROL, wire.FRAME.size
         while pos < n:
             kind = buf[pos]
-            if kind == wire.K_FRAME:
-                if pos + frame.size > n:
+            if kind == wire.K_FRAME:  # a cycle's frames come in a run: one slice of it
+                end = pos
+                while end + fsize <= n and buf[end] == wire.K_FRAME:
+                    end += fsize
+                if end == pos:
                     break
-                _, ft, can_id, dlc, fl, data = frame.unpack_from(buf, pos)
-                w.frame(ft, can_id, fl, data[: min(dlc, 8)])
-                pos += frame.size
+                w.frames_run(bytes(buf[pos:end]))
+                pos = end
             elif kind == wire.K_CYCLE:
                 rec = self.cycle_rec
                 if rec is None:
@@ -198,6 +200,14 @@ def recorder_main(data_fd: int, status_fd: int, path: str, options: dict[str, An
     except Exception as exc:  # a bug here must still leave a finished file behind
         error = f"{type(exc).__name__}: {exc}"
         traceback.print_exc()
+    report = finish_file(dec, path, options, error)
+    with contextlib.suppress(OSError):  # the loop's process may be gone; the file is finished anyway
+        _send_status(status_fd, report)
+
+
+def finish_file(dec: Decoder, path: str, options: dict[str, Any], error: str = "") -> dict[str, Any]:
+    """Close the recording ``dec`` wrote (status, summary, compaction): the report for the loop."""
+    writer = dec.w
     report: dict[str, Any] = {"error": error, "path": path}
     try:
         if dec.began:
@@ -206,7 +216,7 @@ def recorder_main(data_fd: int, status_fd: int, path: str, options: dict[str, An
             report["counts"] = msg["recorder"]
         writer.close()
         if dec.began and options.get("compact", True):
-            try:  # the finished file with large chunks (~10 % smaller); the original on failure
+            try:  # the finished file with large chunks (smaller); the original on failure
                 compact(path)
             except Exception as exc:  # the small-chunk file is finished and valid: keep it
                 report["note"] = f"not compacted ({type(exc).__name__}: {exc})"
@@ -214,8 +224,7 @@ def recorder_main(data_fd: int, status_fd: int, path: str, options: dict[str, An
     except Exception as exc:  # pragma: no cover - disk full and the like
         report["error"] = (error + "; " if error else "") + f"closing {path}: {type(exc).__name__}: {exc}"
     report["duration_s"] = writer.duration_s if dec.began else 0.0
-    with contextlib.suppress(OSError):  # the loop's process may be gone; the file is finished anyway
-        _send_status(status_fd, report)
+    return report
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 from .gauges import METADATA_KEY as GAUGE_METADATA_KEY
 from .gauges import GaugeWrench
 from .handoff import BACKLOG_CYCLES, HANDOFF_CYCLES, HandoffBuffer
+from .inline import DirectHandoff, InProcessWriter
 from .sinks import RobotSink, TrialSink
 from .spawn import RecorderError, RecorderProcess
 
@@ -161,7 +162,13 @@ class Recorder:
         chunk_size: int = 8 << 20,
         rt_priority: int = 0,
         batch_cycles: int = HANDOFF_CYCLES,
+        in_process: bool = False,
     ) -> None:
+        """``in_process``: write the file in this process (:mod:`.inline`; back-pressure only,
+        for the lockstep flat-out campaign) instead of a recorder process."""
+        if in_process and not blocking:
+            raise ValueError("in-process recording is for flat-out pace (blocking=True) only")
+        self.in_process = in_process
         self.path = Path(path)
         self.columns = tuple(columns)
         self.metadata = dict(metadata or {})
@@ -176,7 +183,7 @@ class Recorder:
             "rt_priority": rt_priority,
         }
         self._buffer_args = {"blocking": blocking, "backlog_cycles": backlog_cycles, "batch_cycles": batch_cycles}
-        self.process: RecorderProcess | None = None
+        self.process: RecorderProcess | InProcessWriter | None = None
         self.buffer = HandoffBuffer(-1, len(self.columns), **self._buffer_args)  # until start()
         self.robot_sink: RobotSink | None = None
         self.trial_sink = TrialSink(self.buffer, [])
@@ -192,8 +199,13 @@ class Recorder:
     # ------------------------------------------------------------------ the process
     def start(self) -> Recorder:
         """Start the recorder process (returns at once; :meth:`begin` waits for it)."""
-        self.process = RecorderProcess(self.path, self.options, big_pipe=not self.blocking)
-        self.buffer = HandoffBuffer(self.process.fd, len(self.columns), **self._buffer_args)
+        if self.in_process:
+            inline = InProcessWriter(self.path, self.options)
+            self.process = inline
+            self.buffer = DirectHandoff(inline.feed, len(self.columns), inline.end_record, **self._buffer_args)
+        else:
+            self.process = RecorderProcess(self.path, self.options, big_pipe=not self.blocking)
+            self.buffer = HandoffBuffer(self.process.fd, len(self.columns), **self._buffer_args)
         self.trial_sink = TrialSink(self.buffer, [])
         return self
 
@@ -286,7 +298,7 @@ class Recorder:
             return self.report
         self.detach()
         buf = self.buffer
-        if self._began and not buf.dead:
+        if self._began and (not buf.dead or self.in_process):  # in-process: the END still reaches the file
             with contextlib.suppress(OSError, RecorderError):
                 self.trial_sink.poll()
                 if self.robot_sink is not None:

@@ -657,17 +657,31 @@ def decode_batch(topic: str, data: bytes | memoryview) -> tuple[np.ndarray, dict
 def can_frames_message(frames: Sequence[tuple[int, float, int, bool, bytes]]) -> bytes:
     """Frames, each (cycle, wall-clock time, CAN id, received?, data), as one CDR message."""
     n = len(frames)
-    data = bytearray(8 * n)
+    data = np.zeros((n, 8), dtype=np.uint8)
     for i, fr in enumerate(frames):
         d = fr[4][:8]
-        data[8 * i : 8 * i + len(d)] = d
+        data[i, : len(d)] = np.frombuffer(d, dtype=np.uint8)
+    return can_frames_arrays(
+        np.fromiter((f[0] for f in frames), dtype=np.uint32, count=n),
+        np.fromiter((f[1] for f in frames), dtype=float, count=n),
+        np.fromiter((f[2] for f in frames), dtype=np.uint16, count=n),
+        np.fromiter((bool(f[3]) for f in frames), dtype=np.uint8, count=n),
+        np.fromiter((min(len(f[4]), 8) for f in frames), dtype=np.uint8, count=n),
+        data,
+    )
+
+
+def can_frames_arrays(
+    cycle: np.ndarray, time: np.ndarray, ids: np.ndarray, rx: np.ndarray, dlc: np.ndarray, data: np.ndarray
+) -> bytes:
+    """Frames as columns (``data``: n × 8 bytes, zero past each dlc) → one CDR message."""
     e = CdrEncoder()
-    e.array("uint32", np.fromiter((f[0] for f in frames), dtype=np.uint32, count=n))
-    e.array("float64", np.fromiter((f[1] for f in frames), dtype=float, count=n))
-    e.array("uint16", np.fromiter((f[2] for f in frames), dtype=np.uint16, count=n))
-    e.array("bool", np.fromiter((bool(f[3]) for f in frames), dtype=np.uint8, count=n))
-    e.array("uint8", np.fromiter((min(len(f[4]), 8) for f in frames), dtype=np.uint8, count=n))
-    e.array("uint8", np.frombuffer(bytes(data), dtype=np.uint8))
+    e.array("uint32", cycle)
+    e.array("float64", time)
+    e.array("uint16", ids)
+    e.array("bool", rx)
+    e.array("uint8", np.minimum(dlc, 8))
+    e.array("uint8", np.ascontiguousarray(data, dtype=np.uint8).reshape(-1))
     return e.bytes()
 
 

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
+
 K_FRAME, K_CYCLE, K_EVENT, K_CONTROL, K_CONTEXT = 1, 2, 3, 4, 5
 SRC_TRIAL, SRC_DRIVER = 0, 1
 F_DRIVES_FRESH, F_FORCE_FRESH = 1, 2
@@ -30,6 +32,9 @@ EVENT = struct.Struct("<BBdH")
 CONTROL = struct.Struct("<BI")
 CYCLE_HEAD = struct.Struct("<BII")
 CONTEXT = struct.Struct("<Bdd")
+#: FRAME as a numpy record, so the recorder takes a cycle's run of frames in one view
+FRAME_DTYPE = np.dtype([("kind", "u1"), ("time", "<f8"), ("id", "<u4"), ("dlc", "u1"), ("flags", "u1"), ("data", "u1", 8)])
+assert FRAME_DTYPE.itemsize == FRAME.size
 BUFFER_SIZE = 65536  # the loop's preallocated hand-off buffer (≈ 100 cycles with their frames)
 EVENT_TEXT_MAX = 1024  # longer event texts are cut
 

@@ -19,7 +19,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from .gauges import COLUMNS as GAUGE_COLUMNS
-from .gauges import GaugeWrench, same_bits
+from .gauges import GaugeWrench, same_bits, wrench_of_frames
 from .schema import (
     BATCH_CYCLES,
     CAN_FRAME,
@@ -32,7 +32,7 @@ from .schema import (
     STATUS,
     TOPICS,
     CycleBatchEncoder,
-    can_frames_message,
+    can_frames_arrays,
     context_message,
     event_message,
     restitution_message,
@@ -42,7 +42,7 @@ from .schema import (
     to_json,
     to_ns,
 )
-from .wire import FL_RX
+from .wire import FL_RX, FRAME, FRAME_DTYPE, K_FRAME
 
 GAUGE_SET = frozenset(GAUGE_COLUMNS)
 
@@ -123,11 +123,11 @@ class RecordingWriter:
         self.last_wall = 0.0
         self.first_cycle: int | None = None
         self.walls = array("d")
-        self.pending_frames: list[tuple[float, int, bool, bytes]] = []  # of the cycle to come
+        self.pending_frames: list[bytes] = []  # of the cycle to come: runs of wire.FRAME records
         # the batch being collected: consecutive cycles' records, flags, and their frames
         self.batch_rows: list[Sequence[float]] = []
         self.batch_flags: list[int] = []
-        self.batch_frames: list[tuple[int, float, int, bool, bytes]] = []
+        self.batch_frames: list[tuple[int, bytes]] = []  # (cycle, a run of its frames)
         self.batch_first = 0
         self.action: int | None = None
         self.contact = False
@@ -171,7 +171,7 @@ class RecordingWriter:
         self.batch_rows.append(row)
         self.batch_flags.append(flags)
         if self.pending_frames:
-            self.batch_frames.extend((cyc, ft, i, rx, d) for ft, i, rx, d in self.pending_frames)
+            self.batch_frames.extend((cyc, f) for f in self.pending_frames)
             self.pending_frames = []
         self.walls.append(wall)
         self.last_cycle, self.last_t, self.last_wall = cyc, t, wall
@@ -186,24 +186,35 @@ class RecordingWriter:
         CAN frames; log time = the first cycle's wall clock."""
         if not self.batch_rows and not self.batch_frames:
             return
+        frames = self._batch_frame_columns()
         if self.batch_rows:
             rows = np.asarray(self.batch_rows, dtype=float)
             log_ns = to_ns(float(rows[0, self.i_wall]))
-            omit = self._gauge_omit(rows)
+            omit = self._gauge_omit(rows, frames)
             for topic, data in self.encoder.encode(rows, self.batch_first, self._derived(rows), omit):
                 self._add_bytes(topic, data, log_ns)
         else:  # frames after the last cycle only
-            log_ns = to_ns(self.batch_frames[0][1])
-        if self.batch_frames:
-            self._add_bytes(CAN_FRAME.topic, can_frames_message(self.batch_frames), log_ns)
+            log_ns = to_ns(float(frames[1][0]))
+        if frames[0].size:
+            self._add_bytes(CAN_FRAME.topic, can_frames_arrays(*frames), log_ns)
         self.batch_rows, self.batch_flags, self.batch_frames = [], [], []
 
-    def _gauge_omit(self, rows: np.ndarray) -> frozenset[str]:
+    def _batch_frame_columns(self) -> tuple[np.ndarray, ...]:
+        """The batch's frames as (cycle, time, id, rx, dlc, data n × 8) columns, in bus order."""
+        f = np.frombuffer(b"".join([r for _, r in self.batch_frames]), FRAME_DTYPE)
+        cycle = np.repeat(
+            np.array([c for c, _ in self.batch_frames], dtype=np.uint32),
+            [len(r) // FRAME_DTYPE.itemsize for _, r in self.batch_frames],
+        )
+        return cycle, f["time"], f["id"].astype(np.uint16), f["flags"] & FL_RX, f["dlc"], f["data"]
+
+    def _gauge_omit(self, rows: np.ndarray, frames: tuple[np.ndarray, ...]) -> frozenset[str]:
         """The sensor-frame wrench columns when the batch's gauge frames give them back bit for
         bit (the reader recomputes them: ~12 % of the file), else nothing."""
         if self.gauge is not None:
-            frames = [(c, i, rx, d) for c, _, i, rx, d in self.batch_frames]
-            if same_bits(self.gauge.cycles(self.batch_first, len(rows), frames), rows[:, self.i_gauge]):
+            cycle, _, ids, rx, dlc, data = frames
+            w = wrench_of_frames(self.gauge, self.batch_first, len(rows), cycle, ids, rx, dlc, data)
+            if same_bits(w, rows[:, self.i_gauge]):
                 self.wrench_from_gauges += 1
                 return GAUGE_SET
         self.wrench_written += 1
@@ -266,8 +277,13 @@ class RecordingWriter:
 
     def frame(self, frame_time: float, can_id: int, flags: int, data: bytes) -> None:
         """A frame of the cycle whose record comes next (they are written with it)."""
-        self.pending_frames.append((frame_time, can_id, bool(flags & FL_RX), data))
-        self.frames += 1
+        self.frames_run(FRAME.pack(K_FRAME, frame_time, can_id, len(data), flags, data))
+
+    def frames_run(self, run: bytes) -> None:
+        """Consecutive ``wire.FRAME`` records (as the hand-off carries them) of the cycle whose
+        record comes next."""
+        self.pending_frames.append(run)
+        self.frames += len(run) // FRAME.size
 
     def _event(self, t: float, cyc: int, wall: float, source: str, action: str, what: str) -> None:
         self._add(EVENTS.topic, event_message(t, cyc, source, action, what), to_ns(wall))
@@ -310,7 +326,7 @@ class RecordingWriter:
         ``end`` is the loop's END record, or None when the loop vanished without one."""
         next_cycle = (self.last_cycle + 1) if self.last_cycle is not None else 0
         # zero torque etc. after the last cycle: with the last batch, as the cycle after it
-        self.batch_frames.extend((next_cycle, ft, i, rx, d) for ft, i, rx, d in self.pending_frames)
+        self.batch_frames.extend((next_cycle, f) for f in self.pending_frames)
         self.pending_frames.clear()
         self.write_batch()
         if end is None:
