@@ -9,6 +9,7 @@ names the file: a data set never silently contains a failed trial.
 
 from __future__ import annotations
 
+import functools
 import json
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -111,8 +112,16 @@ class Dataset:
 
 def _groups(rec: Recording) -> dict[str, str]:
     data = rec.attachments.get(OBJECTS_ATTACHMENT)
-    if not data:
-        return {}
+    return dict(_groups_of(data)) if data else {}
+
+
+@functools.lru_cache(maxsize=8)
+def _groups_of(data: bytes) -> tuple[tuple[str, str], ...]:
+    """Object → group of an objects.yaml (a campaign's trials share one: parsed once)."""
+    return tuple(_parse_groups(data).items())
+
+
+def _parse_groups(data: bytes) -> dict[str, str]:
     try:
         lib = yaml.safe_load(data) or {}
         objs = lib.get("objects", lib)
@@ -178,7 +187,7 @@ def trial_from_recording(rec: Recording) -> Trial:
 def load_trial(path: str | Path) -> Trial:
     """Load one recording as a :class:`Trial`; RecordingError (one line naming the file) if it
     is damaged, truncated or not a completed trial."""
-    return trial_from_recording(load(path))
+    return trial_from_recording(load(path, columns=SERIES))
 
 
 def recordings(folder: str | Path) -> list[Path]:

@@ -94,46 +94,57 @@ class Encoder:
         return bytes(self.buf)
 
 
-def decode(data: bytes | memoryview, members: Sequence[Member]) -> dict[str, Any]:
+def _length(data: bytes | memoryview, pos: int, end: int) -> tuple[int, int]:
+    """The uint32 length at ``pos`` (aligned to 4 from the payload's start) and the position after it."""
+    pos += -(pos - len(HEADER)) % 4
+    if pos + 4 > end:
+        raise ValueError("CDR message ends inside a length")
+    return _U32.unpack_from(data, pos)[0], pos + 4
+
+
+def decode(
+    data: bytes | memoryview, members: Sequence[Member], want: frozenset[str] | None = None
+) -> dict[str, Any]:
     """A message of the flat struct ``members`` → name → scalar, numpy array (a view into
-    ``data``) or list of str. Raises ValueError on a message that does not fit the layout."""
+    ``data``) or list of str; with ``want``, only those members (the others are walked over, not
+    built). Raises ValueError on a message that does not fit the layout."""
     if len(data) < len(HEADER) or bytes(data[:2]) != HEADER[:2]:
         raise ValueError("not a little-endian CDR message (encapsulation header)")
-    pos, end = len(HEADER), len(data)
+    head = len(HEADER)
+    pos, end = head, len(data)
     out: dict[str, Any] = {}
-
-    def align(n: int) -> None:
-        nonlocal pos
-        pos += -(pos - len(HEADER)) % n
-
-    def u32() -> int:
-        nonlocal pos
-        align(4)
-        if pos + 4 > end:
-            raise ValueError("CDR message ends inside a length")
-        (v,) = _U32.unpack_from(data, pos)
-        pos += 4
-        return int(v)
-
+    frombuffer = np.frombuffer
+    left = len(want) if want is not None else -1
     for m in members:
+        if left == 0:  # every wanted member read: the rest is not walked
+            break
         if m.type == "string":
-            n = u32() if m.sequence else 1
             texts = []
+            n = 1
+            if m.sequence:
+                n, pos = _length(data, pos, end)
             for _ in range(n):
-                length = u32()
+                length, pos = _length(data, pos, end)
                 if length < 1 or pos + length > end:
                     raise ValueError(f"CDR string of {m.name} out of bounds")
                 texts.append(bytes(data[pos : pos + length - 1]).decode("utf-8", "replace"))
                 pos += length
-            out[m.name] = texts if m.sequence else texts[0]
+            if want is None or m.name in want:
+                out[m.name] = texts if m.sequence else texts[0]
+                left -= 1
             continue
         dt = DTYPES[m.type]
-        n = u32() if m.sequence else 1
+        size = dt.itemsize
+        n = 1
+        if m.sequence:
+            n, pos = _length(data, pos, end)
         if n:
-            align(dt.itemsize)
-        if pos + n * dt.itemsize > end:
+            pos += -(pos - head) % size
+        if pos + n * size > end:
             raise ValueError(f"CDR member {m.name} ({n} × {m.type}) runs past the message's end")
-        arr = np.frombuffer(data, dtype=dt, count=n, offset=pos)
-        pos += n * dt.itemsize
-        out[m.name] = arr if m.sequence else arr[0].item()
+        if want is None or m.name in want:
+            arr = frombuffer(data, dtype=dt, count=n, offset=pos)
+            out[m.name] = arr if m.sequence else arr[0].item()
+            left -= 1
+        pos += n * size
     return out

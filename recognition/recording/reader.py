@@ -34,9 +34,11 @@ from .schema import (
     RESOLVED_CONFIG,
     RESTITUTION,
     STATUS,
+    TIMING,
     TOPIC_BY_NAME,
     decode_batch,
     decode_can_frames,
+    topics_for,
 )
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -231,7 +233,11 @@ def _assemble(per_topic: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]
         joined[topic] = (cyc[order], vals)
     if not joined:
         return {"cycle": np.zeros(0)}
-    cycles = np.unique(np.concatenate([c for c, _ in joined.values()]))
+    first = next(iter(joined.values()))[0]
+    if all(c.size == first.size and np.array_equal(c, first) for c, _ in joined.values()):
+        cycles = first  # the usual case: every topic has every cycle (np.unique would sort again)
+    else:
+        cycles = np.unique(np.concatenate([c for c, _ in joined.values()]))
     n = cycles.size
     cols: dict[str, np.ndarray] = {"cycle": cycles.astype(float)}
     for cyc, vals in joined.values():
@@ -286,8 +292,11 @@ def _read_frames(path: Path, period_s: float) -> list[tuple[float, int, float, i
     return out
 
 
-def load(path: str | Path, *, frames: bool = False) -> Recording:
-    """Load a finished recording (``frames=True`` also loads the raw CAN frames)."""
+def load(path: str | Path, *, frames: bool = False, columns: Iterable[str] | None = None) -> Recording:
+    """Load a finished recording (``frames=True`` also loads the raw CAN frames; ``columns``:
+    only those per-cycle columns, plus ``t`` and ``cycle``, which decodes only the topics that
+    hold them: what recognition does)."""
+    only = None if columns is None else frozenset(columns)
     p = Path(path)
     check_file(p)
     with p.open("rb") as f:
@@ -307,7 +316,8 @@ def load(path: str | Path, *, frames: bool = False) -> Recording:
             raise RecordingError(p, f"damaged metadata or attachments ({exc})", recover_hint(p)) from None
         check_version(p, metadata)
         period = float(metadata.get(META_TRIAL, {}).get("period_s", "0.001"))
-        per_topic: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = {t.topic: [] for t in CYCLE_TOPICS}
+        cycle_topics = [t.topic for t in CYCLE_TOPICS] if only is None else topics_for(only) or [TIMING.topic]
+        per_topic: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = {t: [] for t in cycle_topics}
         events: list[dict[str, Any]] = []
         context: list[dict[str, Any]] = []
         taps: list[dict[str, Any]] = []
@@ -319,7 +329,7 @@ def load(path: str | Path, *, frames: bool = False) -> Recording:
         for topic, msg, _log_time in _messages(p, reader, wanted):
             try:
                 if topic in per_topic:
-                    per_topic[topic].append(decode_batch(topic, msg))
+                    per_topic[topic].append(decode_batch(topic, msg, only))
                 elif topic == CAN_FRAME.topic:
                     assert frame_list is not None
                     frame_list.extend(decode_can_frames(msg, period))

@@ -623,35 +623,49 @@ class CycleBatchEncoder:
         return out
 
 
-_MEMBERS: dict[str, tuple[Member, ...]] = {}
+_PLANS: dict[str, tuple[tuple[Member, ...], list[tuple[Field, str]]]] = {}
+GAUGE_SET = frozenset(GAUGE_COLUMNS)
 _EMPTY = np.zeros(0)
 #: the decoded batch's marker of cycles whose sensor-frame wrench was left out (see .gauges)
 FROM_GAUGES = "_wrench_from_gauges"
 
 
-def decode_batch(topic: str, data: bytes | memoryview) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def decode_batch(
+    topic: str, data: bytes | memoryview, columns: frozenset[str] | None = None
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """A per-cycle topic's message → (cycle numbers, values by column name — derived fields by
-    field name — as float arrays). String fields are left out. Raises ValueError if damaged."""
+    field name — as float arrays); with ``columns``, only those (``t`` always). String fields are
+    left out. Raises ValueError if damaged."""
     t = TOPIC_BY_NAME[topic]
-    ms = _MEMBERS.get(topic)
-    if ms is None:
-        ms = _MEMBERS[topic] = members(t)
-    raw = decode(data, ms)
+    plan = _PLANS.get(topic)
+    if plan is None:
+        plan = _PLANS[topic] = (members(t), [(f, f.column or f.name) for f in t.fields if f.kind != "string"])
+    ms, fields = plan
+    if columns is not None:
+        fields = [(f, key) for f, key in fields if key in columns]
+        want = frozenset(["first_cycle", "t", *(f.name for f, _ in fields)])
+    else:
+        want = None
+    raw = decode(data, ms, want)
     n = raw["t"].size
     out: dict[str, np.ndarray] = {"t": raw["t"]}
-    for f in t.fields:
-        if f.kind == "string":
-            continue
+    left_out = False
+    for f, key in fields:
         v = raw[f.name]
         if v.size == 0 and n and f.column in GAUGE_COLUMNS:  # left out: the reader recomputes it
-            out[FROM_GAUGES] = np.ones(n)
+            left_out = True
             v = np.full(n, np.nan)
         elif v.size != n:
             raise ValueError(f"{topic}: field {f.name} has {v.size} values for {n} cycles")
-        out[f.column or f.name] = v.astype(float) if f.kind != "number" else v
-    if t is WRENCH and FROM_GAUGES not in out:
-        out[FROM_GAUGES] = np.zeros(n)
+        out[key] = v.astype(float) if f.kind != "number" else v
+    if t is WRENCH and (columns is None or not GAUGE_SET.isdisjoint(columns)):
+        out[FROM_GAUGES] = np.full(n, 1.0 if left_out else 0.0)
     return np.arange(raw["first_cycle"], raw["first_cycle"] + n, dtype=np.int64), out
+
+
+def topics_for(columns: frozenset[str]) -> list[str]:
+    """The per-cycle topics holding any of ``columns`` (loop-record or derived field names)."""
+    return [t.topic for t in CYCLE_TOPICS if any((f.column or f.name) in columns for f in t.fields)]
 
 
 def can_frames_message(frames: Sequence[tuple[int, float, int, bool, bytes]]) -> bytes:
