@@ -7,6 +7,7 @@ test fold never influences which features are picked (no leakage).
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 import warnings
@@ -14,11 +15,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import sklearn
 from scipy import stats
 from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.feature_selection import SelectKBest, chi2
-from sklearn.metrics import confusion_matrix, normalized_mutual_info_score
+from sklearn.metrics import normalized_mutual_info_score
 from sklearn.mixture import GaussianMixture
 from sklearn.model_selection import RepeatedStratifiedKFold
 from sklearn.naive_bayes import GaussianNB
@@ -90,23 +92,39 @@ def cross_validate(
     classes = list(classes) if classes is not None else sorted(set(y.tolist()))
     k = folds_for(y, folds)
     cv = RepeatedStratifiedKFold(n_splits=k, n_repeats=repeats, random_state=seed)
+    # Integer labels in the order np.unique gives the strings (so the fitted classes_, and any tie
+    # in the posterior, are what they would be on the strings), counted into the confusion matrix
+    # in ``classes`` order with one bincount: sklearn's confusion_matrix and its label handling
+    # cost more than the fit on ~400 rows.
+    names, codes = np.unique(y, return_inverse=True)
+    to_row = np.array([classes.index(n) if n in classes else -1 for n in names.tolist()])
+    m = len(classes)
     correct = np.zeros(repeats)
-    conf = np.zeros((len(classes), len(classes)), dtype=np.int64)
+    conf = np.zeros((m, m), dtype=np.int64)
     selected: dict[str, int] | None = None
-    for i, (train, test) in enumerate(cv.split(X, y)):
-        model = clone(pipeline).fit(X[train], y[train])
-        pred = model.predict(X[test])
-        correct[i // k] += np.sum(pred == y[test])
-        conf += confusion_matrix(y[test], pred, labels=classes)
-        if "chi2" in model.named_steps:
-            support = model.named_steps["chi2"].get_support(indices=True)
-            names = list(feature_names) if feature_names is not None else []
-            selected = selected or {}
-            for j in support:  # by name when the selection sees the input columns, else by index
-                name = names[j] if len(names) == X.shape[1] else str(j)
-                selected[name] = selected.get(name, 0) + 1
-        if on_repeat is not None and (i + 1) % k == 0:
-            on_repeat()
+    # The rows are finite (the callers keep finite_rows) and the pipeline's parameters fixed:
+    # sklearn's per-call input and parameter checks are skipped (its fitting code is unchanged).
+    # clone() once (an unfitted copy); per fold a deepcopy of it is the same unfitted pipeline
+    # for a quarter of clone's cost (which re-reads every estimator's signature)
+    template = clone(pipeline)
+    with sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+        for i, (train, test) in enumerate(cv.split(X, codes)):
+            model = copy.deepcopy(template).fit(X[train], codes[train])
+            pred = model.predict(X[test])
+            truth = codes[test]
+            correct[i // k] += np.sum(pred == truth)
+            rows, cols = to_row[truth], to_row[pred]
+            keep = (rows >= 0) & (cols >= 0)
+            conf += np.bincount(rows[keep] * m + cols[keep], minlength=m * m).reshape(m, m)
+            if "chi2" in model.named_steps:
+                support = model.named_steps["chi2"].get_support(indices=True)
+                feats = list(feature_names) if feature_names is not None else []
+                selected = selected or {}
+                for j in support:  # by name when the selection sees the input columns, else by index
+                    name = feats[j] if len(feats) == X.shape[1] else str(j)
+                    selected[name] = selected.get(name, 0) + 1
+            if on_repeat is not None and (i + 1) % k == 0:
+                on_repeat()
     return CVResult(correct / len(y), conf, classes, k, selected)
 
 

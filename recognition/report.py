@@ -250,6 +250,53 @@ def unusable(y: np.ndarray, classes: Sequence[str]) -> str:
     return ""
 
 
+@dataclass
+class _Task:
+    """One independent piece of the evaluation: a classify function and its arguments."""
+
+    key: tuple[str, Any]  # ("cv", set) | ("gmm", set) | ("subset", combo)
+    fn: str  # "cross_validate" or "cluster"
+    kwargs: dict[str, Any]
+    units: int  # repetitions it counts for in the progress
+
+
+def _run_task(fn: str, kwargs: dict[str, Any]) -> Any:
+    """A task in a worker process (module level: it is pickled by name)."""
+    return getattr(classify, fn)(**kwargs)
+
+
+def _one_thread() -> None:
+    """Worker initializer: one BLAS/OpenMP thread each (the workers are the parallelism; KMeans'
+    OpenMP threads on top of them only oversubscribe the cores)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def _run_tasks(
+    tasks: Sequence[_Task], jobs: int, tick: Callable[[int], None]
+) -> dict[tuple[str, Any], Any]:
+    """Every task's result by key; ``jobs`` > 1 spreads them over processes (each task is
+    deterministic: the results are those of one process). ``tick(units)`` as work finishes."""
+    if jobs <= 1 or len(tasks) <= 1:
+        out = {}
+        for t in tasks:
+            out[t.key] = getattr(classify, t.fn)(**t.kwargs, on_repeat=lambda: tick(1))
+        return out
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    results: dict[tuple[str, Any], Any] = {}
+    with ProcessPoolExecutor(min(jobs, len(tasks)), mp_context=get_context("spawn"), initializer=_one_thread) as pool:
+        # the longest first (SF/CSSF CV, then the rest), so no worker is left with a long tail
+        futures = {pool.submit(_run_task, t.fn, t.kwargs): t for t in sorted(tasks, key=lambda t: -t.units)}
+        for f in as_completed(futures):
+            t = futures[f]
+            results[t.key] = f.result()
+            tick(t.units)
+    return results
+
+
 def evaluate(
     table: FeatureTable,
     *,
@@ -260,14 +307,16 @@ def evaluate(
     mp_subsets: bool = True,
     folder: str = "",
     progress: Callable[[int, int], None] | None = None,
+    jobs: int = 1,
 ) -> Report:
     """NB CV (and GMM NMI) for each feature set, the MP subsets and the χ² ranking of SF.
-    ``progress(done, total)`` counts repetitions (CV and GMM) as they finish."""
+    ``progress(done, total)`` counts repetitions (CV and GMM) as they finish; ``jobs`` > 1 runs
+    the sets, their GMMs and the subsets in that many processes (same results)."""
     combos = classify.subsets(MP_NAMES) if mp_subsets else []
     work = {"done": 0, "total": repeats * (len(sets) + len(combos)) + gmm_repeats * len(sets)}
 
-    def tick() -> None:
-        work["done"] += 1
+    def tick(units: int = 1) -> None:
+        work["done"] += units
         if progress is not None:
             progress(work["done"], work["total"])
 
@@ -283,8 +332,9 @@ def evaluate(
     sf = table.columns(features.SF_NAMES)
     ok_sf = classify.finite_rows(sf)
     ranking = classify.chi2_ranking(sf[ok_sf], y[ok_sf], features.SF_NAMES) if ok_sf.sum() > 1 else []
-    results: dict[str, SetResult] = {}
     unavailable: dict[str, str] = {}
+    tasks: list[_Task] = []
+    planned: dict[str, tuple[list[str], int, int]] = {}  # set → (GMM columns, #features, #trials)
     for name in sets:
         cols = list(FEATURE_SETS[name])
         X = table.columns(cols)
@@ -295,29 +345,32 @@ def evaluate(
             skip(repeats + gmm_repeats)
             continue
         pipe = classify.nb_pipeline(classify.CHI2_K if name == "CSSF" else None)
-        cv = classify.cross_validate(
-            X[ok],
-            y[ok],
-            pipe,
-            repeats=repeats,
-            seed=seed,
-            classes=classes,
-            feature_names=cols,
-            on_repeat=tick,
-        )
+        cv_args = {"repeats": repeats, "seed": seed, "classes": classes, "feature_names": cols}
+        tasks.append(_Task(("cv", name), "cross_validate", {"X": X[ok], "y": y[ok], "pipeline": pipe, **cv_args}, repeats))
         used = [n for n, _ in ranking[: classify.CHI2_K]] if name == "CSSF" else cols
-        gmm = None
         if gmm_repeats > 0:
             Xg = table.columns(used)
             okg = classify.finite_rows(Xg)
             if okg.sum() > len(classes):  # a mixture needs more points than components
-                gmm = classify.cluster(
-                    Xg[okg], y[okg], n_components=len(classes), repeats=gmm_repeats, seed=seed, on_repeat=tick
-                )
+                gmm_args = {"n_components": len(classes), "repeats": gmm_repeats, "seed": seed}
+                tasks.append(_Task(("gmm", name), "cluster", {"X": Xg[okg], "y": y[okg], **gmm_args}, gmm_repeats))
             else:
                 skip(gmm_repeats)
-        n_feat = classify.CHI2_K if name == "CSSF" else len(cols)
-        results[name] = SetResult(name, used, n_feat, int(ok.sum()), cv, gmm)
+        planned[name] = (used, classify.CHI2_K if name == "CSSF" else len(cols), int(ok.sum()))
+    usable_combos = []
+    for combo in combos:
+        X = table.columns(combo)
+        ok = classify.finite_rows(X)
+        if unusable(y[ok], classes):
+            skip(repeats)
+            continue
+        usable_combos.append(combo)
+        sub_args = {"repeats": repeats, "seed": seed, "classes": classes}
+        tasks.append(_Task(("subset", combo), "cross_validate", {"X": X[ok], "y": y[ok], **sub_args}, repeats))
+    done = _run_tasks(tasks, jobs, tick)
+    results: dict[str, SetResult] = {}
+    for name, (used, n_feat, n_trials) in planned.items():
+        results[name] = SetResult(name, used, n_feat, n_trials, done[("cv", name)], done.get(("gmm", name)))
     if "MP" in results:
         mp = results["MP"]
         for r in results.values():
@@ -326,17 +379,7 @@ def evaluate(
             r.p_accuracy = classify.welch_p(mp.cv.accuracies, r.cv.accuracies)
             if mp.gmm is not None and r.gmm is not None:
                 r.p_nmi = classify.welch_p(mp.gmm.nmi, r.gmm.nmi)
-    subs: list[tuple[tuple[str, ...], classify.CVResult]] = []
-    for combo in combos:
-        X = table.columns(combo)
-        ok = classify.finite_rows(X)
-        if unusable(y[ok], classes):
-            skip(repeats)
-            continue
-        cv = classify.cross_validate(
-            X[ok], y[ok], repeats=repeats, seed=seed, classes=classes, on_repeat=tick
-        )
-        subs.append((combo, cv))
+    subs = [(combo, done[("subset", combo)]) for combo in usable_combos]
     counts: dict[str, int] = {}
     for o in table.objects:
         counts[o] = counts.get(o, 0) + 1

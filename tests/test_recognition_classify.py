@@ -128,3 +128,43 @@ def test_folds_shrink_for_tiny_classes() -> None:
     assert classify.folds_for(y) == 3
     X = np.column_stack([np.where(y == "a", 0.0, 5.0) + np.arange(6) * 0.01])
     assert classify.cross_validate(X, y, repeats=2).folds == 3
+
+
+def test_cross_validate_equals_a_plain_sklearn_loop() -> None:
+    """The fast loop (integer labels, one bincount, sklearn's checks off) gives what clone + fit +
+    sklearn's confusion_matrix give on the same folds, in a class order that is not sorted."""
+    from sklearn.base import clone
+    from sklearn.metrics import confusion_matrix
+    from sklearn.model_selection import RepeatedStratifiedKFold
+
+    X, y = blobs(n_per=16, classes=4, features=3, sep=1.2, seed=4)  # overlapping: errors to count
+    order = ["obj3", "obj1", "obj0", "obj2"]
+    pipe = classify.nb_pipeline(2)
+    got = classify.cross_validate(np.abs(X), y, pipe, repeats=3, seed=5, classes=order)
+    correct = np.zeros(3)
+    conf = np.zeros((4, 4), dtype=np.int64)
+    splits = RepeatedStratifiedKFold(n_splits=4, n_repeats=3, random_state=5).split(np.abs(X), y)
+    for i, (train, test) in enumerate(splits):
+        pred = clone(pipe).fit(np.abs(X)[train], y[train]).predict(np.abs(X)[test])
+        correct[i // 4] += np.sum(pred == y[test])
+        conf += confusion_matrix(y[test], pred, labels=order)
+    assert 0 < np.trace(conf) < conf.sum()  # some errors, so the comparison means something
+    assert got.accuracies.tolist() == (correct / len(y)).tolist()
+    assert got.confusion.tolist() == conf.tolist()
+
+
+def test_evaluate_in_two_processes_gives_the_same_report() -> None:
+    from recognition import features, report
+
+    rng = np.random.default_rng(3)
+    names = [f"o{i}" for i in range(4)]
+    n = 32
+    centers = rng.normal(0, 3, (4, len(features.ALL_NAMES)))
+    X = np.abs(centers[np.arange(n) % 4] + rng.normal(0, 1, (n, len(features.ALL_NAMES))))
+    table = report.FeatureTable([names[i % 4] for i in range(n)], ["hard"] * n, list(range(n)), [""] * n, X)
+    seen: list[tuple[int, int]] = []
+    kw = {"repeats": 2, "gmm_repeats": 1, "sets": ("MP", "CSSF"), "mp_subsets": False}
+    one = report.evaluate(table, jobs=1, **kw)  # type: ignore[arg-type]
+    two = report.evaluate(table, jobs=2, progress=lambda d, t: seen.append((d, t)), **kw)  # type: ignore[arg-type]
+    assert report.to_dict(one) == report.to_dict(two)
+    assert seen[0][0] == 0 and seen[-1][0] == seen[-1][1] == 2 * 2 + 1 * 2

@@ -54,7 +54,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="seed of the CV splits and GMM inits (default: %(default)s)",
     )
     p.add_argument(
-        "--jobs", type=positive_int, default=2, help="processes loading recordings (default: %(default)s)"
+        "--jobs",
+        type=positive_int,
+        default=2,
+        help="processes loading recordings and running the CV and GMM repetitions (default: %(default)s)",
     )
     p.add_argument(
         "--no-cache",
@@ -157,6 +160,7 @@ def run_report(args: argparse.Namespace) -> int:
         mp_subsets=not args.no_subsets,
         folder=str(args.dir),
         progress=bar.update,
+        jobs=args.jobs,
     )
     if args.json:
         print(json.dumps(report.to_dict(rep), indent=1))
