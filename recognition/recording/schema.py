@@ -29,10 +29,12 @@ from estimation.restitution import RestitutionResult
 
 from .cdr import Encoder as CdrEncoder
 from .cdr import Member, decode, msg_definition
+from .gauges import COLUMNS as GAUGE_COLUMNS
 
-FORMAT_VERSION = "2"
-#: the formats this package reads (version 1, per-cycle JSON, is refused with that said)
-READABLE_VERSIONS = ("2",)
+FORMAT_VERSION = "3"
+#: the formats this package reads (version 1, per-cycle JSON, is refused with that said; version 2
+#: is version 3 with the sensor-frame wrench always written out)
+READABLE_VERSIONS = ("2", "3")
 SCHEMA_ENCODING = "jsonschema"  # the JSON topics
 MESSAGE_ENCODING = "json"
 BATCH_SCHEMA_ENCODING = "ros2msg"  # the batched topics
@@ -129,17 +131,26 @@ ROBOT_STATE = Topic(
     per_cycle=True,
 )
 
+#: the sensor-frame wrench columns are left out (empty) of a batch whose gauge frames give them back
+_FROM_GAUGES = "empty in a batch where /hman/can's gauge frames give it back bit for bit (recognition.recording.gauges)"
+
 WRENCH = Topic(
     "/hman/wrench",
     "hman/msg/Wrench",  # a ROS 2 type name (package/msg/Type): the CDR schema is ros2msg
     "Measured wrench: the raw (biased) sensor-frame sample and the contact force in the finger frame.",
     (
-        _f("fx", "fx", "N", "sensor-frame force x (null if no sample arrived this cycle)"),
-        _f("fy", "fy", "N", "sensor-frame force y"),
-        _f("fz", "fz", "N", "sensor-frame force z"),
-        _f("tx", "tx", "N·m", "sensor-frame torque x"),
-        _f("ty", "ty", "N·m", "sensor-frame torque y"),
-        _f("tz", "tz", "N·m", "sensor-frame torque z"),
+        _f(
+            "fx",
+            "fx",
+            "N",
+            "sensor-frame force x = C·(sg − bias) (NaN if no sample arrived this cycle); "
+            f"{_FROM_GAUGES}",
+        ),
+        _f("fy", "fy", "N", f"sensor-frame force y; {_FROM_GAUGES}"),
+        _f("fz", "fz", "N", f"sensor-frame force z; {_FROM_GAUGES}"),
+        _f("tx", "tx", "N·m", f"sensor-frame torque x; {_FROM_GAUGES}"),
+        _f("ty", "ty", "N·m", f"sensor-frame torque y; {_FROM_GAUGES}"),
+        _f("tz", "tz", "N·m", f"sensor-frame torque z; {_FROM_GAUGES}"),
         _f("force_normal", "f_n", "N", "contact force f⊥ on the object (held from the last sample if none)"),
         _f("force_tangential", "f_t", "N", "contact force f∥"),
         _f(
@@ -586,10 +597,14 @@ class CycleBatchEncoder:
         ]
 
     def encode(
-        self, rows: np.ndarray, first_cycle: int, derived: Mapping[str, Any]
+        self,
+        rows: np.ndarray,
+        first_cycle: int,
+        derived: Mapping[str, Any],
+        omit: frozenset[str] = frozenset(),
     ) -> list[tuple[str, bytes]]:
         """(topic, message) for the batch; ``derived`` holds the derived fields (arrays, or a
-        list of str for a string field) by name."""
+        list of str for a string field) by name; the columns in ``omit`` go as empty sequences."""
         t = np.ascontiguousarray(rows[:, self.i_t])
         out = []
         for topic, fields in self.plan:
@@ -598,7 +613,9 @@ class CycleBatchEncoder:
             e.array("float64", t)
             for f, i in fields:
                 v = rows[:, i] if i is not None else derived[f.name]
-                if f.kind == "string":
+                if f.column in omit:
+                    e.array(_ROS_TYPE[f.kind], _EMPTY)
+                elif f.kind == "string":
                     e.strings(v)
                 else:
                     e.array(_ROS_TYPE[f.kind], _typed(f.kind, np.asarray(v, dtype=float)))
@@ -606,43 +623,79 @@ class CycleBatchEncoder:
         return out
 
 
-_MEMBERS: dict[str, tuple[Member, ...]] = {}
+_PLANS: dict[str, tuple[tuple[Member, ...], list[tuple[Field, str]]]] = {}
+GAUGE_SET = frozenset(GAUGE_COLUMNS)
+_EMPTY = np.zeros(0)
+#: the decoded batch's marker of cycles whose sensor-frame wrench was left out (see .gauges)
+FROM_GAUGES = "_wrench_from_gauges"
 
 
-def decode_batch(topic: str, data: bytes | memoryview) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def decode_batch(
+    topic: str, data: bytes | memoryview, columns: frozenset[str] | None = None
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """A per-cycle topic's message → (cycle numbers, values by column name — derived fields by
-    field name — as float arrays). String fields are left out. Raises ValueError if damaged."""
+    field name — as float arrays); with ``columns``, only those (``t`` always). String fields are
+    left out. Raises ValueError if damaged."""
     t = TOPIC_BY_NAME[topic]
-    ms = _MEMBERS.get(topic)
-    if ms is None:
-        ms = _MEMBERS[topic] = members(t)
-    raw = decode(data, ms)
+    plan = _PLANS.get(topic)
+    if plan is None:
+        plan = _PLANS[topic] = (members(t), [(f, f.column or f.name) for f in t.fields if f.kind != "string"])
+    ms, fields = plan
+    if columns is not None:
+        fields = [(f, key) for f, key in fields if key in columns]
+        want = frozenset(["first_cycle", "t", *(f.name for f, _ in fields)])
+    else:
+        want = None
+    raw = decode(data, ms, want)
     n = raw["t"].size
     out: dict[str, np.ndarray] = {"t": raw["t"]}
-    for f in t.fields:
-        if f.kind == "string":
-            continue
+    left_out = False
+    for f, key in fields:
         v = raw[f.name]
-        if v.size != n:
+        if v.size == 0 and n and f.column in GAUGE_COLUMNS:  # left out: the reader recomputes it
+            left_out = True
+            v = np.full(n, np.nan)
+        elif v.size != n:
             raise ValueError(f"{topic}: field {f.name} has {v.size} values for {n} cycles")
-        out[f.column or f.name] = v.astype(float) if f.kind != "number" else v
+        out[key] = v.astype(float) if f.kind != "number" else v
+    if t is WRENCH and (columns is None or not GAUGE_SET.isdisjoint(columns)):
+        out[FROM_GAUGES] = np.full(n, 1.0 if left_out else 0.0)
     return np.arange(raw["first_cycle"], raw["first_cycle"] + n, dtype=np.int64), out
+
+
+def topics_for(columns: frozenset[str]) -> list[str]:
+    """The per-cycle topics holding any of ``columns`` (loop-record or derived field names)."""
+    return [t.topic for t in CYCLE_TOPICS if any((f.column or f.name) in columns for f in t.fields)]
 
 
 def can_frames_message(frames: Sequence[tuple[int, float, int, bool, bytes]]) -> bytes:
     """Frames, each (cycle, wall-clock time, CAN id, received?, data), as one CDR message."""
     n = len(frames)
-    data = bytearray(8 * n)
+    data = np.zeros((n, 8), dtype=np.uint8)
     for i, fr in enumerate(frames):
         d = fr[4][:8]
-        data[8 * i : 8 * i + len(d)] = d
+        data[i, : len(d)] = np.frombuffer(d, dtype=np.uint8)
+    return can_frames_arrays(
+        np.fromiter((f[0] for f in frames), dtype=np.uint32, count=n),
+        np.fromiter((f[1] for f in frames), dtype=float, count=n),
+        np.fromiter((f[2] for f in frames), dtype=np.uint16, count=n),
+        np.fromiter((bool(f[3]) for f in frames), dtype=np.uint8, count=n),
+        np.fromiter((min(len(f[4]), 8) for f in frames), dtype=np.uint8, count=n),
+        data,
+    )
+
+
+def can_frames_arrays(
+    cycle: np.ndarray, time: np.ndarray, ids: np.ndarray, rx: np.ndarray, dlc: np.ndarray, data: np.ndarray
+) -> bytes:
+    """Frames as columns (``data``: n × 8 bytes, zero past each dlc) → one CDR message."""
     e = CdrEncoder()
-    e.array("uint32", np.fromiter((f[0] for f in frames), dtype=np.uint32, count=n))
-    e.array("float64", np.fromiter((f[1] for f in frames), dtype=float, count=n))
-    e.array("uint16", np.fromiter((f[2] for f in frames), dtype=np.uint16, count=n))
-    e.array("bool", np.fromiter((bool(f[3]) for f in frames), dtype=np.uint8, count=n))
-    e.array("uint8", np.fromiter((min(len(f[4]), 8) for f in frames), dtype=np.uint8, count=n))
-    e.array("uint8", np.frombuffer(bytes(data), dtype=np.uint8))
+    e.array("uint32", cycle)
+    e.array("float64", time)
+    e.array("uint16", ids)
+    e.array("bool", rx)
+    e.array("uint8", np.minimum(dlc, 8))
+    e.array("uint8", np.ascontiguousarray(data, dtype=np.uint8).reshape(-1))
     return e.bytes()
 
 
