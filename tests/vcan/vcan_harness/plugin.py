@@ -1,12 +1,14 @@
 """Host-side pytest plugin: run ``vcan`` tests natively, or all at once inside the VM.
 
-At the first vcan item of the session it decides once:
+When the test loop starts (before the first test of the session) it decides once:
 
 * native -- vcan0 is (or could be made) usable here, or we *are* the run inside the VM: the
   items run normally;
-* vm -- boot the VM, run every selected vcan node id inside it with the same rootdir, ini file
-  and venv, and replay the reports it sends back through each host item (so the host run shows
-  the same ids with the inner outcome, traceback and captured output);
+* vm -- boot the VM in a background thread, run every selected vcan node id inside it with the
+  same rootdir, ini file and venv while the host runs its other tests (the host's pytest uses one
+  core, QEMU the other), and at the first vcan item wait for it and replay the reports it sent
+  back through each host item (so the host run shows the same ids with the inner outcome,
+  traceback and captured output);
 * unavailable -- neither worked: each vcan item fails (CI, or inside the VM) or skips
   (developer machine) with the reason and the command that fixes it.
 """
@@ -15,9 +17,13 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import sys
+import threading
 import time
 import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import pytest
@@ -58,6 +64,52 @@ def _needs_hypothesis(config: pytest.Config, items: list[pytest.Item]) -> bool:
     return any("hypothesis" in str(a) for a in args)
 
 
+@dataclass
+class VmInBackground:
+    """``vm.run`` in a daemon thread: its progress lines wait in ``lines`` until the main thread
+    prints them (a thread writing to the terminal would land in some host test's captured output);
+    ``stop`` makes it kill QEMU (the session ended first)."""
+
+    job: str
+    lines: queue.Queue[str | None] = field(default_factory=queue.Queue)  # None: the run ended
+    stop: threading.Event = field(default_factory=threading.Event)
+    result: vm.VmRun | None = None
+    error: BaseException | None = None
+    error_tb: str = ""
+    started: float = field(default_factory=time.monotonic)
+
+    def __post_init__(self) -> None:
+        self.thread = threading.Thread(target=self._main, name="vcan-vm", daemon=True)
+
+    def start(self) -> VmInBackground:
+        self.thread.start()
+        return self
+
+    def _main(self) -> None:
+        try:
+            self.result = vm.run(self.job, self.lines.put, stop=self.stop)
+        except BaseException as exc:  # handed to the main thread, which reports it
+            self.error, self.error_tb = exc, traceback.format_exc()
+        finally:
+            self.lines.put(None)
+
+    def wait(self, say: Callable[[str], None]) -> vm.VmRun:
+        """Print the progress so far and from now on until the run ends; its result, or raise
+        what it raised."""
+        while (line := self.lines.get()) is not None:
+            say(line)
+        self.thread.join()
+        if self.error is not None:
+            raise self.error
+        assert self.result is not None
+        return self.result
+
+    def cancel(self, timeout: float = 40.0) -> None:
+        """Stop QEMU (checked about once a second) and wait for the thread."""
+        self.stop.set()
+        self.thread.join(timeout)
+
+
 class VcanHarness:
     """The plugin object; registered globally so vcan items anywhere in the session use it."""
 
@@ -67,6 +119,9 @@ class VcanHarness:
         self.reason = ""  # why this strategy (native detail, or why vcan is unavailable)
         self.details = ""  # long diagnostics for the summary (console tail etc.)
         self.vm_run: vm.VmRun | None = None
+        self.background: VmInBackground | None = None  # the VM working while host tests run
+        self.native_why = ""  # why not native, for the VM's error reports
+        self.cancelled = False  # the session ended while the VM still ran
         self.results: dict[str, list[TestReport]] = {}
         self.collect_errors: list[str] = []
         self.problem_shown = False
@@ -112,14 +167,20 @@ class VcanHarness:
             if mode == "native":
                 self._set("unavailable", f"{ENV_MODE}=native but {native_why}")
                 return
+        self.native_why = native_why
         self._run_vm(session, native_why)
 
     def _set(self, strategy: Strategy, reason: str, details: str = "") -> None:
         self.strategy, self.reason, self.details = strategy, reason, details
 
     def _run_vm(self, session: pytest.Session, native_why: str) -> None:
+        """Start the VM on every selected vcan item; it runs in the background (``_vm_result``
+        collects it at the first vcan item)."""
         items = [i for i in session.items if is_vcan(i)]
-        self._say(f"no native {CHANNEL} ({native_why}); running {len(items)} vcan test(s) in QEMU")
+        self._say(
+            f"no native {CHANNEL} ({native_why}); running {len(items)} vcan test(s) in QEMU, "
+            "in the background while the other tests run"
+        )
         cfg = self.config
         # -v at least: its per-test lines in job.log are what shows where a stuck run stopped.
         extra = ["-" + "v" * max(1, cfg.option.verbose), f"--tb={cfg.option.tbstyle}"]
@@ -133,30 +194,44 @@ class VcanHarness:
             extra += ["-p", "no:hypothesispytest"]
         argv = vm.pytest_argv(sys.executable, cfg.rootpath, cfg.inipath, [i.nodeid for i in items], extra)
         job = vm.job_script(cfg.rootpath, argv, vm.guest_env(sys.executable), f"{len(items)} test(s)")
-        started = time.monotonic()
         pinned = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
         if pinned is not None and len(pinned) < min(2, os.cpu_count() or 1):
             # QEMU inherits it: both vCPUs would share one core (a leaked real-time pin did this)
             self._say(f"warning: this process is pinned to CPU {sorted(pinned)}; the VM inherits it and runs slower")
         vm.precompile(cfg.rootpath)
+        self.background = VmInBackground(job).start()
+
+    def _vm_result(self) -> None:
+        """Wait for the background VM (printing its progress) and take its reports."""
+        assert self.background is not None
+        native_why = self.native_why
+        bg, self.background = self.background, None
+        self._say(f"waiting for the VM (started {time.monotonic() - bg.started:.0f} s ago); its progress:")
+        waiting = time.monotonic()
         try:
-            result = vm.run(job, self._say)
+            result = bg.wait(self._say)
+        except (KeyboardInterrupt, SystemExit):
+            bg.cancel()  # QEMU is in its own session: Ctrl-C does not reach it
+            raise
         except vm.VmUnavailable as exc:
             self._set("unavailable", f"no native {CHANNEL} and the VM could not run: {exc.reason}")
             self.details = f"native {CHANNEL}: {native_why}\n{exc.details}".rstrip()
-            self._say(f"VM unavailable after {time.monotonic() - started:.0f} s: {exc.reason}")
+            self._say(f"VM unavailable after {time.monotonic() - bg.started:.0f} s: {exc.reason}")
             return
         except Exception as exc:  # a harness bug or odd host (unwritable cache, ...): report it
-            self._set(
-                "unavailable",
-                f"no native {CHANNEL} and the VM harness crashed: {exc!r}",
-                traceback.format_exc(),
-            )
+            self._set("unavailable", f"no native {CHANNEL} and the VM harness crashed: {exc!r}", bg.error_tb)
             self._say(f"VM harness crashed: {exc!r}")
             return
+        waited = time.monotonic() - waiting
         self.vm_run = result
         self._load_reports(result)
-        self._set("vm", f"ran in the QEMU VM in {result.seconds:.0f} s (logs: {result.run_dir})")
+        cpu = f", QEMU CPU {result.cpu_s:.0f} s" if result.cpu_s is not None else ""
+        overlap = max(0.0, result.seconds - waited)
+        self._set(
+            "vm",
+            f"ran in the QEMU VM in {result.seconds:.0f} s, {overlap:.0f} s of it while the other tests ran"
+            f"{cpu} (logs: {result.run_dir})",
+        )
         if result.problem or result.rc not in (0, 1):
             self.details = vm.describe_problem(result)
 
@@ -182,11 +257,23 @@ class VcanHarness:
     # ------------------------------------------------------------ pytest hooks
 
     @pytest.hookimpl(tryfirst=True)
+    def pytest_runtestloop(self, session: pytest.Session) -> None:
+        """Decide before the first test, so that a VM works while the host tests run."""
+        if session.config.option.collectonly or self.strategy is not None or self.background is not None:
+            return
+        if session.testsfailed and not session.config.option.continue_on_collection_errors:
+            return  # pytest stops here with the collection errors
+        if any(is_vcan(i) for i in session.items):
+            self._decide(session)
+
+    @pytest.hookimpl(tryfirst=True)
     def pytest_runtest_protocol(self, item: pytest.Item, nextitem: pytest.Item | None) -> bool | None:
         if not is_vcan(item):
             return None
-        if self.strategy is None:
+        if self.strategy is None and self.background is None:
             self._decide(item.session)
+        if self.background is not None:
+            self._vm_result()
         if self.strategy == "native":
             return None  # run it here, the normal way
         ihook = item.ihook
@@ -259,7 +346,15 @@ class VcanHarness:
             self._report(item, "passed", "", "teardown"),
         ]
 
+    def pytest_sessionfinish(self, session: pytest.Session) -> None:
+        if self.background is not None:  # -x, Ctrl-C, or a crash before any vcan item ran
+            self.background.cancel()
+            self.background, self.cancelled = None, True
+
     def pytest_terminal_summary(self, terminalreporter: Any) -> None:
+        if self.cancelled:
+            terminalreporter.write_sep("-", "vcan harness")
+            terminalreporter.write_line("QEMU VM: stopped, the session ended before its tests were reached")
         if self.strategy is None:
             return
         tr = terminalreporter

@@ -44,6 +44,11 @@ from vcan_harness import (
 Progress = Callable[[str], None]
 
 XFER_IN_GUEST = "/hman-xfer"  # where init.sh mounts the results share inside the chroot
+# The guest's TMPDIR, made by the job: a folder the host does not have, so it lives only in the
+# overlay's tmpfs. Not the host's /tmp seen through the overlay: the host's own tests (run
+# meanwhile) and other jobs change that while the VM runs, and an overlay's lower layer must not
+# change under it (pytest's numbered tmp folders and their clean-up would meet there).
+TMP_IN_GUEST = "/hman-vcan-tmp"
 MARK = "hman-vcan: "
 CONSOLE_TAIL = 60  # console lines kept for error reports
 RUNS_KEPT = 5  # run folders (console.log, job.log, report) kept in the cache for debugging
@@ -66,6 +71,7 @@ class VmRun:
     seconds: float
     rc: int | None = None  # the job's exit code; None if it never finished
     problem: str = ""  # why the run did not finish cleanly ('' if it did)
+    cpu_s: float | None = None  # QEMU's CPU seconds (all vCPU threads), None where unknown
     console_tail: list[str] = field(default_factory=list)
 
     @property
@@ -80,17 +86,34 @@ class VmRun:
 # ------------------------------------------------------------------ preparing the image
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time so far of process ``pid`` and all its threads (Linux /proc), or None."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _sample_cpu(pid: int, into: list[float]) -> None:
+    used = cpu_seconds(pid)
+    if used is not None:
+        into[:] = [used]
+
+
 def _stream(
     cmd: Sequence[str],
     timeout: float,
     on_line: Callable[[str], bool | None],
     tick: Callable[[], bool] | None = None,
+    cpu: list[float] | None = None,
 ) -> tuple[int | None, bool]:
     """Run ``cmd``, hand each output line to ``on_line`` as it comes, kill it after ``timeout``.
 
     ``on_line`` (per line) or ``tick`` (about once a second) may return True to stop early: the
     process is killed. Returns (exit code, or None if killed; timed_out). A reader thread keeps
-    the waits bounded even when the child prints nothing.
+    the waits bounded even when the child prints nothing. ``cpu``, if given, receives the
+    child's CPU seconds, sampled about once a second (the last sample is within ~1 s of its total).
     """
     proc = subprocess.Popen(
         list(cmd),
@@ -110,6 +133,7 @@ def _stream(
     thread = threading.Thread(target=reader, daemon=True)
     thread.start()
     deadline = time.monotonic() + timeout
+    next_sample = time.monotonic()
     stopped = timed_out = eof = False
     try:
         while True:
@@ -117,6 +141,9 @@ def _stream(
             if remaining <= 0:
                 timed_out = True
                 break
+            if cpu is not None and time.monotonic() >= next_sample:
+                _sample_cpu(proc.pid, cpu)
+                next_sample = time.monotonic() + 1.0
             try:
                 line = lines.get(timeout=min(remaining, 1.0))
             except queue.Empty:
@@ -133,6 +160,8 @@ def _stream(
     finally:
         # Timeout, early stop, Ctrl-C or an error in a callback: never leave the child running.
         # After EOF the child is exiting on its own; give it a moment before killing it.
+        if cpu is not None:
+            _sample_cpu(proc.pid, cpu)  # a zombie's /proc entry still holds its totals
         if not eof and proc.poll() is None:
             proc.kill()
         try:
@@ -207,7 +236,7 @@ def guest_env(python: str) -> dict[str, str]:
         {
             "PATH": f"{bindir}:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
             "HOME": home if home.startswith("/") else "/root",
-            "TMPDIR": "/tmp",  # the overlay makes it writable; the host's TMPDIR may not exist
+            "TMPDIR": TMP_IN_GUEST,
             "PYTHONUNBUFFERED": "1",
             "PYTHONPATH": ":".join(pythonpath),
             ENV_IN_VM: "1",
@@ -241,6 +270,7 @@ def job_script(cwd: Path, argv: Sequence[str], env: dict[str, str], label: str) 
     return f"""#!/bin/bash
 # Written by tests/vcan/vcan_harness/vm.py; runs inside the vcan VM's chroot.
 {exports}
+mkdir -p "$TMPDIR" || {{ echo 3 > {XFER_IN_GUEST}/rc; exit 3; }}
 cd {shlex.quote(str(cwd))} || {{ echo 3 > {XFER_IN_GUEST}/rc; exit 3; }}
 echo "{MARK}stage job {label}"
 {cmd} > {XFER_IN_GUEST}/job.log 2>&1
@@ -300,12 +330,13 @@ def qemu_command(vm_dir: Path, xfer: Path) -> list[str]:
     ]  # fmt: skip
 
 
-def run(job: str, progress: Progress, vm_dir: Path | None = None) -> VmRun:
+def run(job: str, progress: Progress, vm_dir: Path | None = None, stop: threading.Event | None = None) -> VmRun:
     """Boot the VM once, run ``job`` (a bash script) in it, and return what came back.
 
     Raises VmUnavailable when the guest never got as far as running the job (setup, QEMU or
     boot failure, or no vcan0 in the guest). Once the job has started, problems (timeout,
-    crash) are reported in ``VmRun.problem`` with whatever partial results exist.
+    crash) are reported in ``VmRun.problem`` with whatever partial results exist. Setting
+    ``stop`` (checked about once a second) kills QEMU: the session that wanted the results ended.
     """
     vm_dir = vm_dir or prepare(progress)
     run_dir = _new_run_dir()
@@ -323,6 +354,7 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None) -> VmRun:
     console = (run_dir / "console.log").open("w", encoding="utf-8")
     started = time.monotonic()
     state = {"job": False, "fail": "", "last_test": ""}
+    cpu: list[float] = []
 
     def stamp() -> str:
         return f"+{time.monotonic() - started:5.1f}s"
@@ -354,6 +386,9 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None) -> VmRun:
         return False
 
     def boot_watchdog() -> bool:
+        if stop is not None and stop.is_set():
+            state["fail"] = "stopped: the pytest session ended before the VM finished"
+            return True
         # A guest that hangs while booting (as KVM guests do here) prints nothing: stop it early.
         if not state["job"] and time.monotonic() - started > boot_timeout:
             state["fail"] = f"guest did not get vcan0 up within {boot_timeout:.0f} s"
@@ -364,13 +399,13 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None) -> VmRun:
     progress(f"booting QEMU ({accel}, {cpus_mem()}), timeout {timeout:.0f} s; logs in {run_dir}")
     try:
         try:
-            _, timed_out = _stream(cmd, timeout, on_line, boot_watchdog)
+            _, timed_out = _stream(cmd, timeout, on_line, boot_watchdog, cpu)
         except OSError as exc:
             raise VmUnavailable(f"could not start QEMU: {exc}") from exc
     finally:
         console.close()
     seconds = time.monotonic() - started
-    result = VmRun(run_dir=run_dir, seconds=seconds, console_tail=list(tail))
+    result = VmRun(run_dir=run_dir, seconds=seconds, console_tail=list(tail), cpu_s=cpu[0] if cpu else None)
     rc_file = xfer / "rc"
     if rc_file.is_file():
         try:
@@ -390,7 +425,8 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None) -> VmRun:
             result.problem = f"VM killed after the {timeout:.0f} s timeout{during}"
         else:
             result.problem = state["fail"] or f"VM stopped before the job finished{during}"
-    progress(f"{stamp()} VM finished: {'rc=' + str(result.rc) if result.rc is not None else result.problem}")
+    used = f", QEMU used {result.cpu_s:.0f} s of CPU" if result.cpu_s is not None else ""
+    progress(f"{stamp()} VM finished: {'rc=' + str(result.rc) if result.rc is not None else result.problem}{used}")
     return result
 
 
