@@ -55,6 +55,7 @@ from .drive_eds import (
 )
 from .drive_errors import DriveConfigError, DriveError, DriveFaultError, DriveTimeoutError
 from .emcy import EMCY_BASE, Emcy, decode_emcy, emcy_text
+from .heartbeat import NMT_BOOT_UP, NMT_OPERATIONAL
 
 log = logging.getLogger(__name__)
 
@@ -84,8 +85,6 @@ PDO_NO_RTR = 1 << 30
 TRANSMISSION_SYNC = 1  # every SYNC
 TRANSMISSION_EVENT = 255  # device-profile event: on change (TPDO), on reception (RPDO)
 
-_NMT_OPERATIONAL = 5
-_NMT_BOOT_UP = 0
 _FAULTY = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
 
 
@@ -385,7 +384,7 @@ class Cia402Drive:
             return
         timeout = max(self.cfg.heartbeat_timeout_s, self.cfg.state_timeout_s)
         with self._hb_cond:
-            ok = self._hb_cond.wait_for(lambda: self._hb_state == _NMT_OPERATIONAL, timeout)
+            ok = self._hb_cond.wait_for(lambda: self._hb_state == NMT_OPERATIONAL, timeout)
             seen = self._hb_state
         if not ok:
             got = "no heartbeat" if seen is None else f"heartbeat state {seen}"
@@ -440,7 +439,7 @@ class Cia402Drive:
 
     def _on_heartbeat(self, state: int) -> None:
         with self._hb_cond:
-            if state == _NMT_BOOT_UP:
+            if state == NMT_BOOT_UP:
                 self._boot_ups += 1
             self._hb_state = state
             self._hb_cond.notify_all()

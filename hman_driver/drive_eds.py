@@ -58,20 +58,19 @@ class EdsRefusal(ValueError):
 
 
 def find(od: ObjectDictionary, index: int, subindex: int = 0) -> ODVariable | None:
-    """The variable ``index:subindex`` as the EDS declares it, or None."""
-    try:
-        entry = od[index]
-    except KeyError:
+    """The variable ``index:subindex`` exactly as the EDS declares it, or None. The one look-up
+    the master (what the drive has) and the emulated drive (what it answers, 0x06020000 /
+    0x06090011 otherwise) share, so the two cannot disagree."""
+    entry = od.get(index)
+    if entry is None:
         return None
     if isinstance(entry, ODVariable):
         return entry if subindex == 0 else None
-    try:
-        return entry[subindex]
-    except KeyError:
-        return None
+    return entry.subindices.get(subindex)  # not entry[sub]: canopen's ODArray invents members
 
 
 def has(od: ObjectDictionary, index: int, subindex: int = 0) -> bool:
+    """True if the EDS declares ``index:subindex``."""
     return find(od, index, subindex) is not None
 
 

@@ -14,8 +14,14 @@ from collections.abc import Iterable
 from canopen.nmt import NMT_STATES
 
 HEARTBEAT_BASE = 0x700
-NMT_BOOT_UP = 0
-NMT_OPERATIONAL = 5  # CiA 301 heartbeat state byte; 4 stopped, 127 pre-operational
+# The CiA 301 NMT state bytes a heartbeat carries, by canopen's names: the one declaration the
+# master, the supervisor and the emulated drives use.
+NMT_CODES = {name: code for code, name in NMT_STATES.items()}
+NMT_INITIALISING = NMT_CODES["INITIALISING"]  # 0
+NMT_BOOT_UP = NMT_INITIALISING  # a boot-up message is the heartbeat frame with state 0
+NMT_STOPPED = NMT_CODES["STOPPED"]  # 4
+NMT_OPERATIONAL = NMT_CODES["OPERATIONAL"]  # 5
+NMT_PRE_OPERATIONAL = NMT_CODES["PRE-OPERATIONAL"]  # 127
 
 
 def nmt_state_name(code: int) -> str:

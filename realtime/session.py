@@ -8,7 +8,6 @@ as completed are not recorded again.
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 import os
 import platform
@@ -18,10 +17,6 @@ from typing import Any
 
 MANIFEST = "session.json"
 MANIFEST_VERSION = 1
-
-
-def utc_now() -> str:
-    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds").replace("+00:00", "Z")
 
 
 @dataclass

@@ -11,7 +11,6 @@ cycle's lateness and compute time are measured; the run ends with a timing summa
 from __future__ import annotations
 
 import contextlib
-import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -20,6 +19,7 @@ from dataclasses import dataclass, field
 import can
 
 from estimation import DekfParams, DualEKF, RestitutionEstimator, RestitutionResult
+from estimation.summary import INDENTATION_LAST_S, SLIDING_LAST_S, window_mean
 from hman_driver.config.schema import HManConfig
 from hman_driver.robot import Command, HMan, RobotState
 
@@ -33,7 +33,7 @@ from .record import Series, make_row
 from .stats import CycleTimer, TimingSummary
 from .supervisor import SafetyStop, Supervisor, bus_failed
 
-__all__ = ["Trial", "TrialResult", "dekf_params", "rebase", "reopens_friction", "summarize", "window_mean"]
+__all__ = ["Trial", "TrialResult", "dekf_params", "rebase", "reopens_friction", "summarize"]
 
 FLAT_OUT_TIMEOUT_S = 0.5  # lockstep: a cycle's frames always come, however slow the emulator
 
@@ -285,15 +285,6 @@ class Trial:
         self.status.flush()
 
 
-def window_mean(series: Series, name: str, t0: float, t1: float, last_s: float = 2.0) -> float:
-    """Mean of ``name`` over the last ``last_s`` seconds (at most half) of [t0, t1]."""
-    t = series["t"]
-    span = min(last_s, 0.5 * (t1 - t0))
-    sel = (t >= t1 - span) & (t <= t1)
-    vals = series[name][sel]
-    return float(vals.mean()) if vals.size else math.nan
-
-
 def summarize(result: TrialResult) -> dict[str, float]:
     """The trial's mechanical features: ψ from the tap, κ̂ and d̂ from the last 2 s of the
     indentation, μ̂ from the last part of the sliding (the paper's 'last 2 s of interaction')."""
@@ -304,11 +295,11 @@ def summarize(result: TrialResult) -> dict[str, float]:
     if len(s) == 0:
         return out
     if "indentation" in w:
-        out["stiffness"] = window_mean(s, "kappa", *w["indentation"])
-        out["viscosity"] = window_mean(s, "d", *w["indentation"])
-        out["rest_force"] = window_mean(s, "f0", *w["indentation"])
+        out["stiffness"] = window_mean(s["t"], s["kappa"], *w["indentation"], INDENTATION_LAST_S)
+        out["viscosity"] = window_mean(s["t"], s["d"], *w["indentation"], INDENTATION_LAST_S)
+        out["rest_force"] = window_mean(s["t"], s["f0"], *w["indentation"], INDENTATION_LAST_S)
     if "sliding" in w:
-        out["friction"] = window_mean(s, "mu", *w["sliding"], last_s=1.0)
+        out["friction"] = window_mean(s["t"], s["mu"], *w["sliding"], SLIDING_LAST_S)
     return out
 
 

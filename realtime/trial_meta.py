@@ -39,7 +39,13 @@ def software_version() -> str:
 
 
 def utc_now() -> dt.datetime:
+    """Now, in UTC: recordings' names and metadata, session manifests."""
     return dt.datetime.now(dt.UTC)
+
+
+def utc_iso(when: dt.datetime | None = None, timespec: str = "seconds") -> str:
+    """``when`` (default now) as ISO 8601 in UTC with a ``Z``, e.g. ``2026-12-18T16:20:05Z``."""
+    return (when or utc_now()).isoformat(timespec=timespec).replace("+00:00", "Z")
 
 
 def default_path(obj: str | None, when: dt.datetime | None = None, folder: str | Path = "recordings") -> Path:
@@ -102,7 +108,7 @@ def trial_metadata(
         "period_s": repr(cfg.period_s),
         "config": str(config_path if config_path is not None else default_config_path()),
         "software_version": software_version(),
-        "start_time": started.isoformat().replace("+00:00", "Z"),
+        "start_time": utc_iso(started, timespec="auto"),
         "host": platform.node(),
         "python": platform.python_version(),
         "command": " ".join(sys.argv),

@@ -1,8 +1,8 @@
 """The paper's five feature sets from a recorded trial (docs/recognition.md says what each is).
 
 * **MP** (4): ψ̂ from the tap, κ̂ and d̂ averaged over the last 2 s of the indentation, μ̂ over
-  the last 1 s of the sliding — the windows of ``realtime.trial.summarize``, recomputed from the
-  recorded DEKF trace (so they equal the closing status's estimates).
+  the last 1 s of the sliding — ``estimation.summary``'s windows, as ``realtime.trial.summarize``
+  takes them, recomputed from the recorded DEKF trace (so they equal the closing status's estimates).
 * **SF** (35): statistics of the raw contact force, see :data:`SF_NAMES`.
 * **CSSF** (4): the top 4 of SF by χ² — a selection, made by :func:`recognition.classify`
   inside each training fold; there is no separate extractor.
@@ -25,6 +25,8 @@ from collections.abc import Sequence
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 
+from estimation.summary import INDENTATION_LAST_S, SLIDING_LAST_S, window_mean
+
 from .dataset import Trial
 
 # --------------------------------------------------------------------------- windows
@@ -33,8 +35,6 @@ PRESSING = ("indentation", "indent")  # the indentation once the finger is in th
 SLIDING = ("sliding", "slide")  # constant-speed sliding, between press and lift
 TAP = ("tap", None)
 TEXTURE_SETTLE_S = 0.1  # skip the stick-to-slip onset: a step would dominate variance measures
-MP_INDENTATION_LAST_S = 2.0  # realtime.trial.summarize: κ̂, d̂ over the last 2 s of the indentation
-MP_SLIDING_LAST_S = 1.0  # … and μ̂ over the last 1 s of the sliding
 # FFT bands of the paper, in Hz. Its integer edges ([0,35], [36,65], …) leave gaps at a finer
 # resolution; a bin f belongs to the band with lo ≤ f < next lo (the last one up to Nyquist).
 BANDS_HZ: tuple[tuple[float, float], ...] = ((0.0, 36.0), (36.0, 66.0), (66.0, 101.0), (101.0, 500.0))
@@ -158,14 +158,6 @@ def loading_ratio(x: np.ndarray, f: np.ndarray, fs: float, stroke_s: float = STR
     return float(f[i1] - f[i0]) / dx if dx > 0 else math.nan
 
 
-def window_mean(t: np.ndarray, v: np.ndarray, t0: float, t1: float, last_s: float) -> float:
-    """Mean of ``v`` over the last ``last_s`` s (at most half) of [t0, t1] — as realtime.trial."""
-    span = min(last_s, 0.5 * (t1 - t0))
-    sel = (t >= t1 - span) & (t <= t1)
-    vals = v[sel]
-    return float(vals.mean()) if vals.size else math.nan
-
-
 def _stats(x: np.ndarray) -> tuple[float, float, float]:
     x = x[np.isfinite(x)]
     if x.size == 0:
@@ -181,11 +173,11 @@ def mp_features(tr: Trial) -> dict[str, float]:
     if "indentation" in tr.actions:
         a0, a1 = tr.actions["indentation"]
         t0, t1 = float(t[a0]), float(t[a1 - 1])
-        out["kappa"] = window_mean(t, tr.series["kappa"], t0, t1, MP_INDENTATION_LAST_S)
-        out["d"] = window_mean(t, tr.series["d"], t0, t1, MP_INDENTATION_LAST_S)
+        out["kappa"] = window_mean(t, tr.series["kappa"], t0, t1, INDENTATION_LAST_S)
+        out["d"] = window_mean(t, tr.series["d"], t0, t1, INDENTATION_LAST_S)
     if "sliding" in tr.actions:
         a0, a1 = tr.actions["sliding"]
-        out["mu"] = window_mean(t, tr.series["mu"], float(t[a0]), float(t[a1 - 1]), MP_SLIDING_LAST_S)
+        out["mu"] = window_mean(t, tr.series["mu"], float(t[a0]), float(t[a1 - 1]), SLIDING_LAST_S)
     return out
 
 

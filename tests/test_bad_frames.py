@@ -127,8 +127,8 @@ def test_malformed_frames_change_nothing_and_are_counted(
     bad = sum(r.stats.bad_length.values()) - bad0
     assert r.stats.frames_rx - rx0 == len(frames)
     assert unknown >= len(flagged)
-    # every other frame is counted too: as a bad length, or as an id this request does not use
-    # (the Net F/T's long-data ids while short data is requested)
+    # every other frame (a listened id, 11-bit, not remote) is counted too, as a bad length: each
+    # listened id has a handler (the ATI board's replies by opcode, whatever was asked)
     assert unknown + bad == len(counted)
     assert bad >= sum(
         1 for f in frames if f not in flagged and f.arbitration_id in LENGTHS.keys() - sdo

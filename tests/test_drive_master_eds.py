@@ -31,7 +31,7 @@ from hman_driver.codecs.scaling import (
 )
 from hman_driver.config import DriveNodeConfig, DrivesConfig, resolve
 from hman_driver.drive import Cia402Drive, DriveConfigError, DriveFaultError, DriveTimeoutError
-from hman_driver.drive_eds import plan_configuration
+from hman_driver.drive_eds import has, plan_configuration
 from hman_driver.heartbeat import HeartbeatMonitor
 
 S = DriveState
@@ -327,6 +327,20 @@ def test_drive_that_stays_in_fault_reports_code_and_emcy(channel, master):
         assert drive.wrote(0x6040) == [0x00, 0x80]  # exactly one fault reset (rising edge of bit 7)
     finally:
         drive.close()
+
+
+def test_the_master_sees_exactly_the_sub_indices_the_eds_declares():
+    """drive_eds.has is also the emulated drive's look-up (test_emulated_drive_eds.py::
+    test_missing_sub_indices_abort has its SDO aborts): canopen's ODArray invents any member
+    1..255 on access, which made the master believe in 0x1016:03 the EPOS4 does not have."""
+    od = canopen.import_od(EPOS4, 1)
+    # From the EDS text: [1016] SubNumber=3 (sub 0..2, an ARRAY); [1800] SubNumber=4 (0..3, a
+    # RECORD); 0x6040 a plain VAR; no [6072].
+    assert has(od, 0x1016, 2) and not has(od, 0x1016, 3)
+    assert has(od, 0x1800, 3) and not has(od, 0x1800, 5)
+    assert has(od, 0x6040) and not has(od, 0x6040, 1)
+    assert not has(od, 0x6072)
+    assert len(od[0x1016].subindices) == 3  # asking did not add a member
 
 
 # ------------------------------------------------------------------ boot-up

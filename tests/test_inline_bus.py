@@ -14,7 +14,7 @@ def _frames() -> list[can.Message]:
         can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=False),  # TPDO1 node 1: wanted
         can.Message(arbitration_id=0x182, data=b"\x03", is_extended_id=False),  # not in the filters
         can.Message(arbitration_id=0x181, data=b"\x04", is_extended_id=True),  # 29-bit, same low bits
-        can.Message(arbitration_id=0x1B5, data=bytes(8), is_extended_id=False),  # Net F/T base+5: wanted
+        can.Message(arbitration_id=0x1B5, data=bytes(8), is_extended_id=False),  # TPDO1 of node 0x35: wanted
         can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False),  # heartbeat node 1: wanted
     ]
 

@@ -10,8 +10,7 @@ import pytest
 from sklearn.naive_bayes import GaussianNB
 from sklearn.pipeline import make_pipeline
 
-from realtime.record import COLUMNS, INDEX, Series
-from realtime.trial import window_mean as realtime_window_mean
+from estimation.summary import window_mean
 from recognition import features as F
 from recognition.dataset import Trial
 
@@ -100,15 +99,14 @@ def test_slope_and_loading_ratio_recover_a_stiffness() -> None:
     assert math.isnan(F.loading_ratio(x[:100], f[:100], FS))  # shorter than two strokes
 
 
-def test_window_mean_matches_the_trial_summary() -> None:
-    rng = np.random.default_rng(5)
-    t = np.arange(5000) * 1e-3
-    v = rng.normal(size=t.size)
-    data = np.zeros((t.size, len(COLUMNS)))
-    data[:, INDEX["t"]], data[:, INDEX["kappa"]] = t, v
-    series = Series(data)
-    for t0, t1, last in ((0.5, 4.5, 2.0), (1.0, 2.0, 2.0), (0.0, 4.999, 1.0)):
-        assert F.window_mean(t, v, t0, t1, last) == realtime_window_mean(series, "kappa", t0, t1, last)
+def test_window_mean_is_the_mean_over_the_end_of_the_window() -> None:
+    """estimation.summary.window_mean, which the trial summary and the MP features share: on a
+    ramp v = t the mean over [a, b] is (a + b) / 2."""
+    t = np.arange(5001) * 1e-3  # 0 … 5 s, 1 ms apart
+    assert window_mean(t, t, 0.5, 4.5, 2.0) == pytest.approx(3.5)  # [2.5, 4.5]
+    assert window_mean(t, t, 1.0, 2.0, 2.0) == pytest.approx(1.75)  # at most half: [1.5, 2.0]
+    assert window_mean(t, t, 0.0, 5.0, 1.0) == pytest.approx(4.5)  # [4.0, 5.0], ends included
+    assert math.isnan(window_mean(t, t, 6.0, 7.0, 1.0))  # no sample in the window
 
 
 # ------------------------------------------------------------------ the sets on a synthetic trial

@@ -5,6 +5,7 @@ loop's own records, replay bit-exact; the hand-off counts what it cannot deliver
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import math
 import os
@@ -23,7 +24,7 @@ from realtime.cli.common import target
 from realtime.record import COLUMNS
 from realtime.replay import replay
 from realtime.trial import Trial, TrialResult
-from realtime.trial_meta import config_attachments, trial_metadata
+from realtime.trial_meta import config_attachments, trial_metadata, utc_iso
 from recognition.recording import (
     BATCH_CYCLES,
     CYCLE_TOPICS,
@@ -193,6 +194,13 @@ def test_metadata_and_attachments_intact(run: Run) -> None:
     assert st["estimates"]["restitution"] == pytest.approx(run.result.estimates["restitution"])
     assert run.rec.restitution is not None
     assert run.rec.restitution["psi"] == run.result.restitution.psi  # type: ignore[union-attr]
+
+
+def test_utc_times_are_iso_8601_with_a_z() -> None:
+    """The one formatter of the recording's start_time and the session manifest's times."""
+    when = dt.datetime(2026, 12, 18, 16, 20, 5, 123456, tzinfo=dt.UTC)
+    assert utc_iso(when) == "2026-12-18T16:20:05Z"
+    assert utc_iso(when, timespec="auto") == "2026-12-18T16:20:05.123456Z"
 
 
 def test_replay_reproduces_the_estimates_exactly(run: Run) -> None:

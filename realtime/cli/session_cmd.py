@@ -14,7 +14,8 @@ from typing import TextIO
 from hman_driver.config import default_config_path
 
 from .. import campaign
-from ..session import Manifest, ManifestError, TrialEntry, load_manifest, utc_now
+from ..session import Manifest, ManifestError, TrialEntry, load_manifest
+from ..trial_meta import utc_iso
 from . import run_cmd
 from .campaign_cmd import object_list, run_one
 from .common import (
@@ -130,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     if manifest is None:
         manifest = Manifest(
             operator=args.operator or getpass.getuser(),
-            started=utc_now(),
+            started=utc_iso(),
             config=args.config or str(default_config_path()),
             config_overlays=args.config_overlay,
             target=target,
@@ -145,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
             f"{out}/session.json was recorded with config {manifest.config} and overlays "
             f"{manifest.config_overlays or 'none'}: give the same --config/--config-overlay to resume, or another --out"
         )
-    manifest.runs.append({"time": utc_now(), "command": shlex.join(["hman", *sys.argv[1:]])})
+    manifest.runs.append({"time": utc_iso(), "command": shlex.join(["hman", *sys.argv[1:]])})
     manifest.save(out)
     pause = args.pause_s if args.pause_s is not None else (0.0 if args.pace == "flat-out" else PAUSE_S)
     specs = campaign.plan(
@@ -176,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
                         str(s.path.relative_to(out)),
                         "skipped",
                         "skipped by the operator",
-                        utc_now(),
+                        utc_iso(),
                     )
                 )
             manifest.save(out)
@@ -197,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
                     str(spec.path.relative_to(out)),
                     outcome.status,
                     outcome.reason,
-                    utc_now(),
+                    utc_iso(),
                     note,
                 )
             )

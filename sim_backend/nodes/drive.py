@@ -80,6 +80,14 @@ from hman_driver.codecs.scaling import (
     torque_to_permille,
 )
 from hman_driver.config import DriveNodeConfig, DrivesConfig
+from hman_driver.drive_eds import has
+from hman_driver.heartbeat import (
+    NMT_CODES,
+    NMT_INITIALISING,
+    NMT_OPERATIONAL,
+    NMT_PRE_OPERATIONAL,
+    NMT_STOPPED,
+)
 
 from .heartbeat import HeartbeatConsumer, HeartbeatProducer
 from .pdo import PdoEngine, is_restricted_cob_id, value_key
@@ -88,17 +96,11 @@ from .slave import (
     ABORT_READ_ONLY,
     ABORT_VALUE_TOO_LOW,
     SlaveNode,
-    has,
     od_value,
 )
 
 __all__ = ["EmulatedDrive", "error_register_for", "is_restricted_cob_id"]
 
-NMT_INITIALISING = 0
-NMT_STOPPED = 4
-NMT_OPERATIONAL = 5
-NMT_PRE_OPERATIONAL = 127
-_NMT_BY_NAME = {name: code for code, name in NMT_STATES.items()}
 
 SUPPORTED_MODES = frozenset({0, MODE_CYCLIC_SYNC_TORQUE})
 
@@ -494,7 +496,7 @@ class EmulatedDrive:
         if state not in ("PRE-OPERATIONAL", "STOPPED"):
             raise ValueError(f"state {state!r}: expected 'PRE-OPERATIONAL' or 'STOPPED'")
         with self._lock:
-            self._set_nmt(_NMT_BY_NAME[state])
+            self._set_nmt(NMT_CODES[state])
 
     def boot(self) -> None:
         """Power on: the boot-up now, or ``boot_delay_s`` later (at a :meth:`poll`), or, with

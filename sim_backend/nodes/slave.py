@@ -29,6 +29,8 @@ from canopen.nmt import NmtSlave
 from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable
 from canopen.sdo import SdoAbortedError, SdoServer
 
+from hman_driver.drive_eds import find
+
 # SDO abort codes (CiA 301 table 22), chosen as CANopenNode does for the same conditions.
 ABORT_READ_ONLY = 0x06010002
 ABORT_NO_OBJECT = 0x06020000
@@ -41,28 +43,13 @@ ABORT_VALUE_TOO_LOW = 0x06090032
 
 
 def od_variable(od: ObjectDictionary, index: int, subindex: int = 0) -> ODVariable:
-    """The variable at ``index:subindex`` exactly as the EDS declares it; SdoAbortedError
-    0x06020000 / 0x06090011 (CiA 301) if it does not."""
-    entry = od.get(index)
-    if entry is None:
-        raise SdoAbortedError(ABORT_NO_OBJECT)
-    if isinstance(entry, ODVariable):
-        if subindex != 0:
-            raise SdoAbortedError(ABORT_NO_SUBINDEX)
-        return entry
-    var = entry.subindices.get(subindex)  # not entry[sub]: ODArray would invent it
+    """The variable at ``index:subindex`` exactly as the EDS declares it (the master's look-up,
+    :func:`hman_driver.drive_eds.find`); SdoAbortedError 0x06020000 / 0x06090011 (CiA 301) if
+    it does not."""
+    var = find(od, index, subindex)
     if var is None:
-        raise SdoAbortedError(ABORT_NO_SUBINDEX)
+        raise SdoAbortedError(ABORT_NO_OBJECT if od.get(index) is None else ABORT_NO_SUBINDEX)
     return var
-
-
-def has(od: ObjectDictionary, index: int, subindex: int = 0) -> bool:
-    """True if the EDS declares ``index:subindex``."""
-    try:
-        od_variable(od, index, subindex)
-    except SdoAbortedError:
-        return False
-    return True
 
 
 def od_value(od: ObjectDictionary, index: int, subindex: int = 0, fallback: int = 0) -> int:
