@@ -8,6 +8,7 @@ that its results reach the vcan items, and that a session that ends first stops 
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,7 @@ class FakeVm:
         self.stopped = False
         self.jobs: list[str] = []
 
-    def __call__(self, job: str, progress: Any, vm_dir: Path | None = None, stop: threading.Event | None = None) -> vm.VmRun:
+    def __call__(self, job: str, progress: Any, stop: threading.Event | None = None, **kwargs: Any) -> vm.VmRun:
         self.jobs.append(job)
         self.started.set()
         progress("fake guest booted")
@@ -103,7 +104,7 @@ def test_a_session_that_ends_first_stops_the_vm(inner: pytest.Pytester, monkeypa
 def test_background_queues_progress_until_waited_for_and_hands_back_errors(monkeypatch: pytest.MonkeyPatch) -> None:
     release = threading.Event()
 
-    def run(job: str, progress: Any, vm_dir: Path | None = None, stop: threading.Event | None = None) -> vm.VmRun:
+    def run(job: str, progress: Any, **kwargs: Any) -> vm.VmRun:
         progress("one")
         assert release.wait(BOUND_S)
         progress("two")
@@ -126,3 +127,24 @@ def test_stop_kills_the_vm_process(tmp_path: Path, monkeypatch: pytest.MonkeyPat
     stop.set()
     with pytest.raises(vm.VmUnavailable, match="the pytest session ended"):  # not "QEMU exited …"
         vm.run("job", lambda line: None, vm_dir=tmp_path, stop=stop)
+
+
+def test_the_timeout_of_a_vm_in_the_background_counts_from_the_end_of_the_host_tests(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A 0.1 s timeout does not fire while ``counting_from`` says the host's tests still run
+    (None), only after it gives a start: the VM never has less time after the host tests than
+    one started then. The stand-in for QEMU says vcan0 is up, then prints a line every 0.1 s."""
+    monkeypatch.setenv("HMAN_VCAN_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("HMAN_VCAN_VM_TIMEOUT", "0.1")
+    guest = f"echo '{vm.MARK}stage vcan vcan0 up'; while :; do echo tick; sleep 0.1; done"
+    monkeypatch.setattr(vm, "qemu_command", lambda vm_dir, xfer: ["bash", "-c", guest])
+    asked: list[float | None] = []
+
+    def counting_from() -> float | None:  # the host's tests end at the 6th check
+        asked.append(None if len(asked) < 5 else asked[5] if len(asked) > 5 else time.monotonic())
+        return asked[-1]
+
+    result = vm.run("job", lambda line: None, vm_dir=tmp_path, counting_from=counting_from)
+    assert "VM killed after the 0 s timeout (counted from the end of the other tests)" in result.problem
+    assert asked[:5] == [None] * 5 and len(asked) >= 7  # ran on through the Nones, then timed out

@@ -77,6 +77,7 @@ class VmInBackground:
     error: BaseException | None = None
     error_tb: str = ""
     started: float = field(default_factory=time.monotonic)
+    waiting_since: float | None = None  # when the main thread began to wait: the timeout counts from then
 
     def __post_init__(self) -> None:
         self.thread = threading.Thread(target=self._main, name="vcan-vm", daemon=True)
@@ -87,7 +88,7 @@ class VmInBackground:
 
     def _main(self) -> None:
         try:
-            self.result = vm.run(self.job, self.lines.put, stop=self.stop)
+            self.result = vm.run(self.job, self.lines.put, stop=self.stop, counting_from=lambda: self.waiting_since)
         except BaseException as exc:  # handed to the main thread, which reports it
             self.error, self.error_tb = exc, traceback.format_exc()
         finally:
@@ -96,6 +97,7 @@ class VmInBackground:
     def wait(self, say: Callable[[str], None]) -> vm.VmRun:
         """Print the progress so far and from now on until the run ends; its result, or raise
         what it raised."""
+        self.waiting_since = time.monotonic()
         while (line := self.lines.get()) is not None:
             say(line)
         self.thread.join()

@@ -8,6 +8,7 @@ from the read-write share ``hmanxfer`` (a fresh folder on the host per run). Pro
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import re
@@ -330,13 +331,21 @@ def qemu_command(vm_dir: Path, xfer: Path) -> list[str]:
     ]  # fmt: skip
 
 
-def run(job: str, progress: Progress, vm_dir: Path | None = None, stop: threading.Event | None = None) -> VmRun:
+def run(
+    job: str,
+    progress: Progress,
+    vm_dir: Path | None = None,
+    stop: threading.Event | None = None,
+    counting_from: Callable[[], float | None] | None = None,
+) -> VmRun:
     """Boot the VM once, run ``job`` (a bash script) in it, and return what came back.
 
     Raises VmUnavailable when the guest never got as far as running the job (setup, QEMU or
     boot failure, or no vcan0 in the guest). Once the job has started, problems (timeout,
     crash) are reported in ``VmRun.problem`` with whatever partial results exist. Setting
     ``stop`` (checked about once a second) kills QEMU: the session that wanted the results ended.
+    ``counting_from`` (a VM in the background) gives the ``time.monotonic()`` from which the
+    run's timeout counts, None while it does not count yet (the host's other tests still run).
     """
     vm_dir = vm_dir or prepare(progress)
     run_dir = _new_run_dir()
@@ -344,8 +353,11 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None, stop: threadin
     (xfer / "job.sh").write_text(job)
     # 560 s: all vcan tests (emulator + stack as processes, a trial) need ~3 min of TCG on an
     # idle 2-core machine, up to twice that on a busy one; with set-up the vcan part stays
-    # under CI's 10 min (docs/vcan-testing.md).
+    # under CI's 10 min (docs/vcan-testing.md). A VM in the background shares the machine with
+    # the host's tests meanwhile: its 560 s count from their end, so it never has less time
+    # after them than a VM started then had.
     timeout = env_float(ENV_VM_TIMEOUT, 560)
+    since = "" if counting_from is None else " (counted from the end of the other tests)"
     boot_timeout = min(env_float(ENV_BOOT_TIMEOUT, 180), timeout)
     cmd = qemu_command(vm_dir, xfer)
     (run_dir / "qemu-cmd.txt").write_text(shlex.join(cmd) + "\n")
@@ -353,7 +365,7 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None, stop: threadin
     tail: deque[str] = deque(maxlen=CONSOLE_TAIL)
     console = (run_dir / "console.log").open("w", encoding="utf-8")
     started = time.monotonic()
-    state = {"job": False, "fail": "", "last_test": ""}
+    state = {"job": False, "fail": "", "last_test": "", "timed_out": False}
     cpu: list[float] = []
 
     def stamp() -> str:
@@ -385,9 +397,13 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None, stop: threadin
             progress(f"{stamp()} inner pytest exit status {rest}")
         return False
 
-    def boot_watchdog() -> bool:
+    def watchdog() -> bool:
         if stop is not None and stop.is_set():
             state["fail"] = "stopped: the pytest session ended before the VM finished"
+            return True
+        begun = started if counting_from is None else counting_from()
+        if begun is not None and time.monotonic() - max(begun, started) > timeout:
+            state["timed_out"] = True
             return True
         # A guest that hangs while booting (as KVM guests do here) prints nothing: stop it early.
         if not state["job"] and time.monotonic() - started > boot_timeout:
@@ -396,15 +412,16 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None, stop: threadin
         return False
 
     accel = os.environ.get(ENV_ACCEL, "tcg")
-    progress(f"booting QEMU ({accel}, {cpus_mem()}), timeout {timeout:.0f} s; logs in {run_dir}")
+    progress(f"booting QEMU ({accel}, {cpus_mem()}), timeout {timeout:.0f} s{since}; logs in {run_dir}")
     try:
         try:
-            _, timed_out = _stream(cmd, timeout, on_line, boot_watchdog, cpu)
+            _stream(cmd, math.inf, on_line, watchdog, cpu)  # the watchdog keeps the time
         except OSError as exc:
             raise VmUnavailable(f"could not start QEMU: {exc}") from exc
     finally:
         console.close()
     seconds = time.monotonic() - started
+    timed_out = bool(state["timed_out"])
     result = VmRun(run_dir=run_dir, seconds=seconds, console_tail=list(tail), cpu_s=cpu[0] if cpu else None)
     rc_file = xfer / "rc"
     if rc_file.is_file():
@@ -422,7 +439,7 @@ def run(job: str, progress: Progress, vm_dir: Path | None = None, stop: threadin
     if result.rc is None:
         during = f" while running {state['last_test']}" if state["last_test"] else ""
         if timed_out:
-            result.problem = f"VM killed after the {timeout:.0f} s timeout{during}"
+            result.problem = f"VM killed after the {timeout:.0f} s timeout{since}{during}"
         else:
             result.problem = state["fail"] or f"VM stopped before the job finished{during}"
     used = f", QEMU used {result.cpu_s:.0f} s of CPU" if result.cpu_s is not None else ""
