@@ -20,6 +20,10 @@ drives:
   state_timeout_s: 10.0       # 402 state / mode confirmations, polled by SDO
 force_sensor:
   bias_timeout_s: 5.0         # first samples after the bias command
+  # Each set-up request's answer (firmware, calibration, matrix rows, ...) from hman sim: 0.1 s
+  # is one scheduling delay of a loaded VM away from "no answer" (a vcan run on this machine at
+  # load ~12, the host suite running beside it: every stack test failed on 'read matrix row N').
+  setup_timeout_s: 5.0
 plant:
   # The finger starts 4 mm (not 30 mm) from the surface: the surface search then takes ~1.1 s
   # of robot time instead of ~3.65 s (~2500 cycles, tens of seconds of VM time, less a trial).
