@@ -9,7 +9,6 @@ as completed are not recorded again.
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 import os
 import platform
@@ -19,10 +18,6 @@ from typing import Any
 
 MANIFEST = "session.json"
 MANIFEST_VERSION = 2  # 2: each entry's home, the manifest's pause_s
-
-
-def utc_now() -> str:
-    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds").replace("+00:00", "Z")
 
 
 @dataclass
