@@ -84,8 +84,13 @@ def argv_as(argv: list[str]) -> Iterator[None]:
 
 def run_one(spec: TrialSpec, argv: list[str] | None = None) -> TrialOutcome:
     """One campaign trial through ``hman run``'s code path (picklable: the workers call it);
-    ``argv``: other ``hman run`` arguments for it than ``spec.run_argv()`` (``hman session``)."""
-    argv = spec.run_argv() if argv is None else argv
+    ``argv``: other ``hman run`` arguments for it than ``spec.run_argv()`` (``hman session``).
+
+    A campaign trial writes its recording in the loop's process (``--record-in-process``): on
+    the emulator, flat out, a recorder process per worker competes with the loops for the cores
+    (−15 % CPU per trial measured, ``hman bench campaign --record-in-process``). Its file is as
+    crash-safe (chunks closed every 100 ms); one whose process died is re-recorded on resume."""
+    argv = [*spec.run_argv(), "--record-in-process"] if argv is None else argv
     args = run_args(argv)
     try:
         actions = run_cmd.parse_actions(args.actions)
