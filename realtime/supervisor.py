@@ -259,9 +259,15 @@ class Supervisor:
 
     def check_estimator(self, dekf: Any, t: float) -> None:
         """The DEKF's own divergence test (:attr:`DualEKF.healthy`: NaN, covariance blow-up,
-        state or parameters beyond its ``DivergenceLimits``, lost positive definiteness)."""
+        state or parameters beyond its ``DivergenceLimits``, lost positive definiteness:
+        ``estimator``), then θ̂ against its physical range (:meth:`DualEKF.divergence`:
+        ``estimator_range``, a warning by default)."""
         if not dekf.healthy:
             self.stop("estimator", f"estimator diverged: {dekf.fault_reason}", t)
+            return
+        d = dekf.divergence()  # the filter runs, but is θ̂ an object's? (estimator_range)
+        if d is not None and d.kind == "physical":
+            self.stop("estimator_range", f"estimate outside its physical range: {d.reason}", t)
 
     def check_timing(self, lateness: float, period: float, t: float) -> None:
         """A cycle that woke more than a period late is an overrun; a run of them (the loop

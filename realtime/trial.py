@@ -67,6 +67,9 @@ class Trial:
 
     ``on_cycle(row)`` is called with each cycle's record (the recorder hand-off); it must not block.
     ``status`` (a text stream) gets a live status line every 0.1 s when it is a terminal.
+    ``stop_requested()`` True ends the trial as Ctrl-C does, at the end of the cycle: the
+    signal handler's KeyboardInterrupt can be swallowed when it lands in a finalizer
+    (``Exception ignored in … __del__``), and the request must still stop the robot.
     """
 
     def __init__(
@@ -80,8 +83,10 @@ class Trial:
         on_cycle: Callable[[tuple[float, ...]], None] | None = None,
         status=None,  # type: ignore[no-untyped-def]
         realtime_measures: bool = True,
+        stop_requested: Callable[[], bool] | None = None,
     ) -> None:
         self.robot = robot
+        self.stop_requested = stop_requested
         self.cfg = cfg
         self.actions: list[Action] = [build(a, cfg) if isinstance(a, str) else a for a in actions]
         if search_surface:
@@ -129,6 +134,7 @@ class Trial:
         rows: list[tuple[float, ...]] = []
         append = rows.append
         on_cycle = self.on_cycle
+        stop_requested = self.stop_requested
         rt = self._realtime_on()
         status, reason = "completed", ""
         perf = time.perf_counter
@@ -174,6 +180,8 @@ class Trial:
                 if on_cycle is not None:
                     on_cycle(row)
                 n += 1
+                if stop_requested is not None and stop_requested():
+                    raise KeyboardInterrupt  # a Ctrl-C/SIGTERM whose own exception was swallowed
                 if self.status is not None and t_wake >= next_status:
                     next_status = t_wake + 0.1
                     self._status_line(action, t, theta, dekf.mu, lateness)

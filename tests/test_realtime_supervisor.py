@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from estimation.dekf import Divergence
 from hman_driver.cia402 import DriveState, statusword_for
 from hman_driver.config.schema import SafetyConfig
 from hman_driver.robot import RobotState
@@ -271,6 +272,34 @@ def test_consecutive_overruns_stop_single_ones_do_not() -> None:
 class FakeDekf:
     healthy = False
     fault_reason = "covariance blow-up at step 12"
+
+
+class OutOfRangeDekf:
+    """A filter that runs (healthy) with μ̂ outside [0, 3]."""
+
+    healthy = True
+    fault_reason = ""
+
+    def divergence(self) -> Divergence:
+        return Divergence("physical", "μ̂ = 5.06 outside [0, 3] at step 4100")
+
+
+@pytest.mark.parametrize("reaction", [None, "quick_stop"])
+def test_an_estimate_outside_its_physical_range_warns_once_or_takes_its_reaction(reaction: str | None) -> None:
+    from dataclasses import replace
+
+    events: list = []
+    cfg = CFG if reaction is None else replace(CFG, reactions={"estimator_range": reaction})
+    sup = Supervisor(cfg, NODES, None, lambda *e: events.append(e))
+    if reaction is None:  # the default: a warning, once, and the trial goes on
+        sup.check_estimator(OutOfRangeDekf(), 1.0)
+        sup.check_estimator(OutOfRangeDekf(), 1.001)
+        assert len(events) == 1 and "warning (estimator_range)" in events[0][2] and "μ̂ = 5.06" in events[0][2]
+        assert sup.warned == {"estimator_range": 2}
+    else:
+        with pytest.raises(SafetyStop) as exc:
+            sup.check_estimator(OutOfRangeDekf(), 1.0)
+        assert exc.value.condition == "estimator_range"
 
 
 @pytest.mark.parametrize("reaction", ["quick_stop", "hold", "warn"])

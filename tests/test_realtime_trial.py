@@ -10,7 +10,9 @@ surface search costs 0.8 s of robot time, not 3 s.
 
 from __future__ import annotations
 
+import contextlib
 import uuid
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -264,26 +266,46 @@ def test_same_seed_and_config_give_identical_series() -> None:
     assert not np.array_equal(a.series["f_n"][: len(c.series)], c.series["f_n"][: len(a.series)])
 
 
-def test_a_trial_ends_with_zero_torque_applied_before_the_shutdown() -> None:
-    """Trial.run leaves the drives applying zero torque, not merely commanded it: the zero RPDO
-    is synchronous and acts at the next SYNC (CiA 301), so the release sends one. Checked on the
-    emulated drives (inline, in this thread) before HMan.shutdown() runs."""
+@contextlib.contextmanager
+def inline_robot(obj: str = "sponge") -> Iterator[tuple[HMan, Any, Any]]:
+    """(robot set up, emulator, config) on the inline emulator, in this thread; shut down after."""
     from sim_backend import inline_emulator
 
     cfg = load_config(overrides=NEAR)
-    bus, emu = inline_emulator(cfg, "sponge")
+    bus, emu = inline_emulator(cfg, obj)
     try:
         robot = HMan(cfg, bus=bus)
         try:
             robot.setup()
-            applied: list[list[float]] = []
-            tr = Trial(robot, cfg, ["indentation"], pace="flat-out",
-                       on_cycle=lambda _row: applied.append([d.torque_command_nm for d in emu.drives]))
-            res = tr.run(max_cycles=2500)  # pressing into the sponge: the drives apply torque
-            assert res.status == "aborted"
-            assert min(abs(t) for t in applied[-1]) > 1e-3  # N·m, in the last cycle
-            assert [d.torque_command_nm for d in emu.drives] == [0.0, 0.0]
+            yield robot, emu, cfg
         finally:
             robot.shutdown()
     finally:
         bus.shutdown()
+
+
+def test_a_trial_ends_with_zero_torque_applied_before_the_shutdown() -> None:
+    """Trial.run leaves the drives applying zero torque, not merely commanded it: the zero RPDO
+    is synchronous and acts at the next SYNC (CiA 301), so the release sends one. Checked on the
+    emulated drives (inline, in this thread) before HMan.shutdown() runs."""
+    with inline_robot() as (robot, emu, cfg):
+        applied: list[list[float]] = []
+        tr = Trial(robot, cfg, ["indentation"], pace="flat-out",
+                   on_cycle=lambda _row: applied.append([d.torque_command_nm for d in emu.drives]))
+        res = tr.run(max_cycles=2500)  # pressing into the sponge: the drives apply torque
+        assert res.status == "aborted"
+        assert min(abs(t) for t in applied[-1]) > 1e-3  # N·m, in the last cycle
+        assert [d.torque_command_nm for d in emu.drives] == [0.0, 0.0]
+
+
+def test_a_stop_request_whose_interrupt_was_swallowed_still_stops_the_trial() -> None:
+    """A Ctrl-C whose KeyboardInterrupt a finalizer swallowed (``Exception ignored in __del__``)
+    left ``hman run``'s handler "already stopping" and the trial running, unstoppable: the trial
+    now also ends on ``stop_requested()``, as Ctrl-C does, with zero torque applied."""
+    with inline_robot() as (robot, emu, cfg):
+        asked = iter([False] * 1999 + [True])  # the request comes in the 2000th cycle
+        tr = Trial(robot, cfg, ["indentation"], pace="flat-out", stop_requested=lambda: next(asked))
+        res = tr.run(max_cycles=5000)
+        assert (res.status, res.reason) == ("aborted", "interrupted (Ctrl-C)")
+        assert len(res.series) == 2000
+        assert [d.torque_command_nm for d in emu.drives] == [0.0, 0.0]

@@ -52,6 +52,12 @@ CONDITIONS: dict[str, Condition] = {
     "estimator": Condition(
         QUICK_STOP, (QUICK_STOP, RETRACT, HOLD, WARN), "the DEKF diverged (safety.estimator_reaction)"
     ),
+    # A warning by default: a sweep of normal trials (20 objects × 3 seeds) still left the range
+    # on 6 of 60 (μ̂ 5.06 at soft silicone's break-away, κ̂ < 0 right after the θ re-open), so a
+    # stop would end good trials; the recording says when it happened
+    "estimator_range": Condition(
+        WARN, (WARN, QUICK_STOP, RETRACT), "θ̂ outside its physical range (κ̂ < min_kappa, μ̂ outside mu_range)"
+    ),
     "overrun": Condition(QUICK_STOP, _STOP_ONLY, "more consecutive late cycles than safety.max_overrun_cycles"),
     "torque_ignored": Condition(
         QUICK_STOP, _STOP_ONLY, "torque actual (0x6077) away from the torque sent (safety.max_torque_error_*)"

@@ -286,7 +286,9 @@ def stop_signals() -> Iterator[dict[str, bool]]:
     """Ctrl-C and SIGTERM stop the trial once: the first raises KeyboardInterrupt in the main
     thread, so the trial stops, the robot is shut down and the recording is closed with the
     trial's result; later ones are ignored while that clean-up runs (a second quick Ctrl-C used
-    to cut it short and lose the report, the timing and the estimates). SIGKILL remains for a hung
+    to cut it short and lose the report, the timing and the estimates). The trial also checks
+    ``state["stopping"]`` every cycle (``Trial(stop_requested=…)``): a KeyboardInterrupt that lands
+    in a finalizer is swallowed there, and the trial must stop all the same. SIGKILL remains for a hung
     process; the drives then stop on their own (their master-heartbeat watch)."""
     state = {"terminated": False, "stopping": False}
 
@@ -418,6 +420,7 @@ def run_trial(
                     search_surface=not dry,
                     status=status,
                     on_cycle=on_cycle,
+                    stop_requested=lambda: sig["stopping"],
                 )
                 if recorder is not None:
                     from recognition.recording import RecorderError

@@ -37,6 +37,7 @@ from vcan_stack import (
     Candump,
     Child,
     Frame,
+    assert_fz_is_f_normal,
     check_mcap,
     hman_argv,
     need_tool,
@@ -94,6 +95,7 @@ def capture_fz(frames: list[Frame], db: Any, cfg: Any) -> list[float]:
     from hman_driver.codecs import netft as ft
 
     fs = cfg.force_sensor
+    assert_fz_is_f_normal(cfg)  # the recording's fz may be its f⊥ (recorded_fz)
 
     def on(op: int, length: int) -> list[dict[str, float]]:
         cid = ft.can_id(fs.base_id, op)

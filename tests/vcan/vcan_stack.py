@@ -7,6 +7,7 @@ nothing here sleeps or measures wall-clock time.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import select
@@ -17,7 +18,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -408,6 +409,13 @@ def check_mcap(path: Path) -> dict[str, int]:
     return counts
 
 
+def assert_fz_is_f_normal(cfg: Any) -> None:
+    """What :func:`recorded_fz` relies on where a batch's ``fz`` is left to the gauge frames."""
+    fs = cfg.force_sensor
+    assert fs.normal_axis == "+z", fs.normal_axis
+    assert not any(astuple(fs.rotation)), fs.rotation
+
+
 def recorded_fz(path: Path) -> tuple[list[tuple[int | None, float]], str]:
     """(cycle, Fz in N) of every sample on the recording's wrench topic, in cycle order, and the
     topics seen (for messages).
@@ -415,6 +423,10 @@ def recorded_fz(path: Path) -> tuple[list[tuple[int | None, float]], str]:
     Decoded with mcap-ros2-support (a ROS 2 CDR decoder no one here wrote) from the topic whose
     name contains "wrench" (docs/recording.md: ``/hman/wrench``, CDR batches with ``first_cycle``
     and an ``fz`` array, NaN where no sample arrived). An empty list means there is no such topic.
+    Format 3 leaves ``fz`` empty in a batch whose gauge frames give it back; there the batch's
+    ``force_normal`` where ``force_fresh`` (NaN where not) is the same number: f⊥ is the wrench's
+    +z component with the stack config's ``force_sensor.normal_axis: "+z"`` and no mounting
+    rotation (asserted by the caller's config, see :func:`assert_fz_is_f_normal`).
     """
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -429,6 +441,10 @@ def recorded_fz(path: Path) -> tuple[list[tuple[int | None, float]], str]:
         wrench = [c.topic for c in channels if "wrench" in c.topic.lower() and c.message_encoding == "cdr"]
         if wrench:
             for _schema, _channel, _message, msg in reader.iter_decoded_messages(topics=wrench):
-                values += [(msg.first_cycle + k, float(fz)) for k, fz in enumerate(msg.fz)]
+                if len(msg.fz):
+                    values += [(msg.first_cycle + k, float(fz)) for k, fz in enumerate(msg.fz)]
+                else:
+                    pairs = zip(msg.force_normal, msg.force_fresh, strict=True)
+                    values += [(msg.first_cycle + k, float(f) if ok else math.nan) for k, (f, ok) in enumerate(pairs)]
     values.sort(key=lambda v: v[0])
     return values, ", ".join(sorted(seen))
