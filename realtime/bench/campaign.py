@@ -42,7 +42,7 @@ STAGES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("emulated force sensor", "sim_backend.nodes.netft:EmulatedNetFt", ("on_frame",)),
     ("emulator dispatch", "sim_backend.emulator:Emulator", ("handle", "poll")),
     ("bus/codecs (master)", "hman_driver.robot:HMan", ("sync", "read", "write")),
-    ("estimator", "estimation.dekf:DualEKF", ("step", "predict", "update_position", "update_force")),
+    ("estimator", "estimation.dekf:DualEKF", ("step", "period", "predict", "update_position", "update_force")),
     ("estimator", "estimation.restitution:RestitutionEstimator", ("update",)),
     ("controller + actions", "realtime.controller:InteractionController", ("__call__",)),
     ("supervisor", "realtime.supervisor:Supervisor", ("check",)),
