@@ -39,6 +39,7 @@ class HeartbeatMonitor:
         "_listen_from",
         "_start",
         "_state",
+        "codes",
         "malformed",
         "node_ids",
         "timeout_s",
@@ -54,6 +55,9 @@ class HeartbeatMonitor:
         self._by_cob = {HEARTBEAT_BASE + n: n for n in self.node_ids}
         self._last: dict[int, float | None] = dict.fromkeys(self.node_ids)
         self._state: dict[int, int | None] = dict.fromkeys(self.node_ids)
+        #: each watched node's :meth:`state_code`, in ``node_ids`` order: kept up to date by
+        #: :meth:`feed` (a new tuple only when a state changes), read every cycle by the façade
+        self.codes: tuple[int | None, ...] = (None,) * len(self.node_ids)
         self._boots: dict[int, int] = dict.fromkeys(self.node_ids, 0)
         self._start: float | None = None
         self._listen_from = -math.inf
@@ -81,7 +85,9 @@ class HeartbeatMonitor:
         if state == NMT_BOOT_UP:
             # A boot-up after start means the drive reset: its PDO mapping and 402 state are gone.
             self._boots[node] += 1
-        self._state[node] = state
+        if self._state[node] != state:
+            self._state[node] = state
+            self.codes = tuple(self._state[n] for n in self.node_ids)
         self._last[node] = t
         return True
 

@@ -39,11 +39,13 @@ from .codecs.netft import (
     critical_conditions,
     decode_counts,
     decode_firmware,
-    decode_gauges,
+    decode_gauges_first,
+    decode_gauges_second,
     decode_matrix_row,
     decode_serial,
     decode_units,
     encode_request,
+    gauge_order,
     status_conditions,
 )
 from .config.schema import ForceSensorConfig
@@ -170,7 +172,7 @@ class NetFtClient:
         self.replies: dict[int, bytes] = {}  # set-up replies by opcode (not gauges)
         self.last_gauges: tuple[int, ...] | None = None
         self.fault = ""  # why the last sample is unusable ("" = fine)
-        self._first: bytes | None = None
+        self._first: tuple[int, int, int, int] | None = None  # (status, sg0, sg2, sg4) of the pending read
         self._pending = False
 
     def name(self) -> str:
@@ -245,7 +247,7 @@ class NetFtClient:
     @bias.setter
     def bias(self, gauges: np.ndarray) -> None:
         self._bias_array = np.asarray(gauges, dtype=float).reshape(6)
-        self._bias = tuple(self._bias_array.tolist())  # what _sample hands to Calibration.wrench
+        self._bias = tuple(self._bias_array.tolist())  # what second_gauges hands to Calibration.wrench
 
     def set_bias(self, gauges: np.ndarray) -> None:
         """The host-side bias: a gauge vector taken at rest (the board has no bias command)."""
@@ -275,17 +277,40 @@ class NetFtClient:
         sample when the second gauge frame completes it."""
         op = can_id & 0xF
         if op == OP_READ_GAUGES:
-            self._first = bytes(data)
+            self.first_gauges(data)
             return None
-        if op != OP_GAUGES_B:
-            self.replies[op] = bytes(data)
-            return None
+        if op == OP_GAUGES_B:
+            return self.second_gauges(data)
+        self.set_up_reply(op, data)
+        return None
+
+    def set_up_reply(self, opcode: int, data: bytes) -> None:
+        """A reply on any other opcode (a set-up request's): kept by opcode for :meth:`setup`."""
+        self.replies[opcode] = bytes(data)
+
+    def first_gauges(self, data: bytes) -> None:
+        """The gauge read's first reply (opcode 0, 8 bytes): kept decoded until the second."""
+        self._first = decode_gauges_first(data)
+
+    def second_gauges(self, data: bytes) -> Wrench | None:
+        """The gauge read's second reply (opcode 1, 6 bytes): the sample, or None without its
+        first half (a stale or foreign reply) or before set-up."""
         first, self._first = self._first, None
-        if first is None:  # second half without its first: a stale or foreign reply
+        if first is None:
             return None
         self._pending = False
-        status, sg = decode_gauges(first, data)
-        return self._sample(status, sg)
+        status, sg = gauge_order(first, decode_gauges_second(data))
+        self.last_gauges = sg
+        if status or max(sg) >= GAUGE_LIMIT or min(sg) <= -GAUGE_LIMIT:
+            self.fault = self._judge(status, sg)
+        elif self.fault:
+            self.fault = ""
+        cal = self.calibration
+        if cal is None:  # not set up: gauges without a matrix are no wrench
+            return None
+        s = self.stats
+        s.samples += 1
+        return cal.wrench(sg, self._bias, status, s.samples)
 
     def _judge(self, status: int, sg: tuple[int, ...]) -> str:
         """The fault of a sample with status bits or a gauge at the limit ("" if none critical)."""
@@ -304,16 +329,3 @@ class NetFtClient:
         if status:
             s.last_conditions = status_conditions(status)
         return "; ".join(faults)
-
-    def _sample(self, status: int, sg: tuple[int, ...]) -> Wrench | None:
-        self.last_gauges = sg
-        s = self.stats
-        if status or max(sg) >= GAUGE_LIMIT or min(sg) <= -GAUGE_LIMIT:
-            self.fault = self._judge(status, sg)
-        elif self.fault:
-            self.fault = ""
-        cal = self.calibration
-        if cal is None:  # not set up: gauges without a matrix are no wrench
-            return None
-        s.samples += 1
-        return cal.wrench(sg, self._bias, status, s.samples)

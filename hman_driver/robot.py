@@ -23,6 +23,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import can
@@ -34,7 +35,7 @@ from .canids import EMCY, HEARTBEAT, NETFT, SDO_RESPONSE, TPDO, Role, master_rec
 from .cia402 import Command as Cw
 from .cia402 import DriveState, decode_state
 from .codecs.can_error import classify
-from .codecs.netft import REPLY_LENGTH, Wrench, axis_index, can_id
+from .codecs.netft import OP_GAUGES_B, OP_READ_GAUGES, REPLY_LENGTH, Wrench, axis_index, can_id
 from .codecs.pdo import PdoCodec
 from .codecs.scaling import increments_to_rad, permille_to_torque, torque_to_permille
 from .config import DriveNodeConfig, HManConfig, load_config, resolve
@@ -95,6 +96,12 @@ class BusStats:
 class DriveLost(RuntimeError):
     """A drive's heartbeat stopped or it reported a fault."""
 
+
+#: The objects :meth:`HMan._state` reads from each drive's TPDOs, in the order of ``HMan._slots``.
+_STATE_OBJECTS = ("position_actual", "torque_actual", "statusword", "velocity_actual")
+
+#: RobotState.nmt_state before a heartbeat monitor exists (HMan.setup starts one)
+_NO_NMT: tuple[None, None] = (None, None)
 
 #: A received frame's handler: (CAN id, data, perf_counter time).
 Handler = Callable[[int, bytes, float], None]
@@ -180,11 +187,18 @@ class HMan:
         self._wrench: Wrench | None = None
         self._rpdo_sync: list[tuple[can.Message, RpdoPacker, int]] = []
         self._rpdo_event: list[tuple[int, PdoCodec, int]] = []
-        # latest per-drive values by object name
-        self._values: list[dict[str, int]] = [
-            {"position_actual": 0, "torque_actual": 0, "statusword": 0, "velocity_actual": 0}
-            for _ in self.node_ids
-        ]
+        # Each drive's latest values in a list, one slot per object, numbered in the order the
+        # TPDO mappings name them: a TPDO's values then land in one slice assignment (no dict,
+        # zip or generator per frame). _slots: the slots _state reads.
+        self._slot: dict[str, int] = {}
+        for pdo in cfg.drives.pdos:
+            if pdo.direction == "tx":
+                for name in PdoCodec(pdo.objects).names:
+                    self._slot.setdefault(name, len(self._slot))
+        for name in _STATE_OBJECTS:
+            self._slot.setdefault(name, len(self._slot))
+        self._slots = tuple(self._slot[name] for name in _STATE_OBJECTS)
+        self._values: list[list[int]] = [[0] * len(self._slot) for _ in self.node_ids]
         self.has_velocity = any(0x606C in p.objects for p in cfg.drives.pdos if p.direction == "tx")
         for d, n in enumerate(self.node_ids):
             for pdo in cfg.drives.pdos:
@@ -343,7 +357,7 @@ class HMan:
                 f"{fs.bias_timeout_s} s each (force_sensor.bias_timeout_s) while biasing"
             )
         self.netft.set_bias(np.mean(np.asarray(gauges, dtype=float), axis=0))
-        cal = self.netft.calibration  # set: samples arrive only once it is (NetFtClient._sample)
+        cal = self.netft.calibration  # set: samples arrive only once it is (NetFtClient.second_gauges)
         return cal.wrench(gauges[-1], self.netft.bias)  # type: ignore[union-attr]
 
     @property
@@ -366,8 +380,9 @@ class HMan:
         self.netft.begin()
         self._got.clear()
         self._wrench = None
-        self.bus.send(self._sync_msg)
-        self.bus.send(self._ft_req)
+        send = self.bus.send
+        send(self._sync_msg)
+        send(self._ft_req)
         self.stats.frames_tx += 2
         hook = self.frame_hook
         if hook is not None:
@@ -380,8 +395,10 @@ class HMan:
         want = self._sync_tpdo_ids
         got = self._got
         recv = self.bus.recv
+        handle = self._handle
         stats = self.stats
-        now = time.perf_counter()
+        clock = time.perf_counter
+        now = clock()
         t_last = now
         while True:
             if self._wrench is not None and want <= got:
@@ -389,17 +406,17 @@ class HMan:
                 # TPDOs) without waiting: supervision must see the newest frames, not last
                 # cycle's; on an empty queue this is one non-blocking recv.
                 while (msg := recv(0.0)) is not None:
-                    self._handle(msg, time.perf_counter())
+                    handle(msg, clock())
                 break
             # Past the deadline, still take what has already arrived (recv(0) does not block): a
             # late wake-up must not throw away frames that are waiting in the queue.
             remaining = deadline - now
             msg = recv(remaining if remaining > 0 else 0.0)
-            now = time.perf_counter()
+            now = clock()
             if msg is None:
                 break
             t_last = now
-            self._handle(msg, now)
+            handle(msg, now)
         drives_fresh = want <= got
         force_fresh = self._wrench is not None
         if not drives_fresh:
@@ -411,8 +428,9 @@ class HMan:
     def _handle(self, msg: can.Message, now: float) -> None:
         stats = self.stats
         stats.frames_rx += 1
-        if self.frame_hook is not None:
-            self.frame_hook(msg.timestamp, msg.arbitration_id, bytes(msg.data), True)
+        hook = self.frame_hook
+        if hook is not None:  # a copy: the hook may keep it, the frame's buffer is not ours
+            hook(msg.timestamp, msg.arbitration_id, bytes(msg.data), True)
         if msg.is_error_frame:
             stats.error_frames += 1
             kind = classify(msg.arbitration_id, bytes(msg.data))
@@ -432,24 +450,34 @@ class HMan:
         """The handler of one received id (what it is: :class:`hman_driver.canids.Role`)."""
         if role.kind == TPDO:
             codec = PdoCodec(self.cfg.drives.pdos[role.pdo].objects)
-            vals, got, size, names, unpack = self._values[role.index], self._got, codec.size, codec.names, codec.unpack
+            vals, got, size, unpack = self._values[role.index], self._got, codec.size, codec.unpack
+            slots = [self._slot[name] for name in codec.names]
+            lo, hi = slots[0], slots[-1] + 1
+            if slots != list(range(lo, hi)):  # an object in two mappings: slot by slot
+                return self._tpdo_by_slot(role, codec, slots)
 
             def tpdo(cid: int, data: bytes, now: float) -> None:
                 if len(data) != size:
                     self._bad_length(cid, len(data), size, role.what)
                     return
-                vals.update(zip(names, unpack(data), strict=True))
+                vals[lo:hi] = unpack(data)
                 got.add(cid)
 
             return tpdo
         if role.kind == NETFT:
             expected = REPLY_LENGTH[role.index]
+            ft = self.netft
+            # the gauge read's two replies straight to their decoders; other replies (set-up)
+            # by opcode through feed()
+            take = {OP_READ_GAUGES: ft.first_gauges, OP_GAUGES_B: ft.second_gauges}.get(
+                role.index, partial(ft.set_up_reply, role.index)
+            )
 
             def netft(cid: int, data: bytes, now: float) -> None:
                 if len(data) != expected:
                     self._bad_length(cid, len(data), expected, role.what)
                     return
-                w = self.netft.feed(cid, data)
+                w = take(data)
                 if w is not None:
                     self._wrench = w
 
@@ -482,6 +510,21 @@ class HMan:
             return lambda cid, data, now: None
         raise ValueError(f"no handler for {role}")
 
+    def _tpdo_by_slot(self, role: Role, codec: PdoCodec, slots: list[int]) -> Handler:
+        """A TPDO handler for a mapping whose objects do not sit in consecutive slots (one of
+        them also in an earlier TPDO's mapping): each value to its slot."""
+        vals, got, size, unpack = self._values[role.index], self._got, codec.size, codec.unpack
+
+        def tpdo(cid: int, data: bytes, now: float) -> None:
+            if len(data) != size:
+                self._bad_length(cid, len(data), size, role.what)
+                return
+            for slot, value in zip(slots, unpack(data), strict=True):
+                vals[slot] = value
+            got.add(cid)
+
+        return tpdo
+
     def _bad_length(self, can_id: int, got: int, expected: int, what: str) -> None:
         n = self.stats.bad_length.get(can_id, 0) + 1
         self.stats.bad_length[can_id] = n
@@ -497,20 +540,20 @@ class HMan:
 
     def _state(self, drives_fresh: bool, force_fresh: bool, t_last: float) -> RobotState:
         v1, v2 = self._values
+        pos, trq, sw, vel = self._slots
         inc = self._inc
         off = self._q_offset
         forward = self.kin.forward
-        q1 = increments_to_rad(v1["position_actual"], inc) - off[0]
-        q2 = increments_to_rad(v2["position_actual"], inc) - off[1]
+        q1 = increments_to_rad(v1[pos], inc) - off[0]
+        q2 = increments_to_rad(v2[pos], inc) - off[1]
         xn, xt = forward(q1, q2)
         cycle = self.cycle
         if self.has_velocity:
-            vn, vt = forward(
-                increments_to_rad(v1["velocity_actual"], inc),
-                increments_to_rad(v2["velocity_actual"], inc),
-            )
+            vn, vt = forward(increments_to_rad(v1[vel], inc), increments_to_rad(v2[vel], inc))
         elif cycle > 0:
-            vn, vt = (xn - self._prev_x[0]) / self.period, (xt - self._prev_x[1]) / self.period
+            period = self.period
+            px, pt = self._prev_x
+            vn, vt = (xn - px) / period, (xt - pt) / period
         else:
             vn = vt = 0.0
         self._prev_x = (xn, xt)
@@ -518,12 +561,14 @@ class HMan:
         if w is not None:
             (ni, ns), (ti, ts) = self._force_axes
             fn, ft = ns * w[ni], ts * w[ti]
+            self._last_force = (fn, ft)
         elif cycle:
             fn, ft = self._last_force
         else:
             fn = ft = 0.0
-        self._last_force = (fn, ft)
+            self._last_force = (fn, ft)
         r1, r2 = self._rated
+        hb = self.heartbeat
         st = RobotState(
             cycle,
             cycle * self.period,
@@ -535,23 +580,16 @@ class HMan:
             ft,
             w,
             (q1, q2),
-            (permille_to_torque(v1["torque_actual"], r1), permille_to_torque(v2["torque_actual"], r2)),
-            (v1["statusword"], v2["statusword"]),
+            (permille_to_torque(v1[trq], r1), permille_to_torque(v2[trq], r2)),
+            (v1[sw], v2[sw]),
             drives_fresh,
             force_fresh,
             t_last,
-            self._nmt_states(),
+            _NO_NMT if hb is None else hb.codes,  # type: ignore[arg-type]
             self.netft.fault if force_fresh else "",
         )  # positional, in RobotState's field order: keywords cost more at 1 kHz
         self.cycle = cycle + 1
         return st
-
-    def _nmt_states(self) -> tuple[int | None, int | None]:
-        hb = self.heartbeat
-        if hb is None:
-            return (None, None)
-        code, (n1, n2) = hb.state_code, self.node_ids
-        return (code(n1), code(n2))
 
     def write(self, cmd: Command) -> Command:
         """Send this cycle's RPDOs; returns the command actually applied after the drives'
@@ -565,13 +603,18 @@ class HMan:
             lim if p2 > lim else -lim if p2 < -lim else p2,
         )
         cw = self._controlword
-        send, hook = self.bus.send, self.frame_hook
-        for msg, pack, d in self._rpdo_sync:
-            msg.data = bytearray(pack(pm[d], cw[d]))
+        send, rpdos = self.bus.send, self._rpdo_sync
+        for msg, pack, d in rpdos:
+            # bytes, not a bytearray: the hook takes the same object, and nothing changes it
+            # later (python-can's socketcan and the emulator copy it with bytes())
+            msg.data = pack(pm[d], cw[d])
             send(msg)
-            if hook is not None:
-                hook(time.time(), msg.arbitration_id, bytes(msg.data), False)
-        self.stats.frames_tx += len(self._rpdo_sync)
+        self.stats.frames_tx += len(rpdos)
+        hook = self.frame_hook
+        if hook is not None:  # after the sends, one wall-clock time for the cycle's RPDOs
+            now = time.time()
+            for msg, _, _ in rpdos:
+                hook(now, msg.arbitration_id, msg.data, False)
         sent = self.torque_sent = (permille_to_torque(pm[0], r1), permille_to_torque(pm[1], r2))
         un, ut = self.kin.torques_to_forces(*sent)
         return Command(un, ut)
@@ -604,7 +647,8 @@ class HMan:
         return self.heartbeat.check(self.clock() if now is None else now)
 
     def drive_states(self) -> list[DriveState]:
-        return [decode_state(v["statusword"]) for v in self._values]
+        sw = self._slot["statusword"]
+        return [decode_state(v[sw]) for v in self._values]
 
     def send_controlword(self, d: int, word: int) -> None:
         """Controlword to drive index ``d`` through its event RPDO (construction refuses a mapping

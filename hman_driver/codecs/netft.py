@@ -176,11 +176,25 @@ _ADC = struct.Struct(">H")
 _FIRMWARE = struct.Struct(">BBH")
 
 
+#: Opcode 0's reply (8 bytes) → (status, sg0, sg2, sg4): decoded as it arrives, so the first half
+#: of a gauge read is kept as numbers, not as a copy of its buffer (``struct.error`` on a wrong length).
+decode_gauges_first = _GAUGES_A.unpack
+#: Opcode 1's reply (6 bytes) → (sg1, sg3, sg5).
+decode_gauges_second = _GAUGES_B.unpack
+
+
+def gauge_order(
+    first: tuple[int, int, int, int], second: tuple[int, int, int]
+) -> tuple[int, tuple[int, int, int, int, int, int]]:
+    """The two decoded halves → (status, (sg0 … sg5)) in gauge order (the manual's reordering)."""
+    status, g0, g2, g4 = first
+    g1, g3, g5 = second
+    return status, (g0, g1, g2, g3, g4, g5)
+
+
 def decode_gauges(first: bytes, second: bytes) -> tuple[int, tuple[int, int, int, int, int, int]]:
     """Opcode 0 (8 bytes) and opcode 1 (6 bytes) → (status, (sg0 … sg5)) in gauge order."""
-    status, g0, g2, g4 = _GAUGES_A.unpack(first)
-    g1, g3, g5 = _GAUGES_B.unpack(second)
-    return status, (g0, g1, g2, g3, g4, g5)
+    return gauge_order(decode_gauges_first(first), decode_gauges_second(second))
 
 
 def encode_gauges(status: int, sg: tuple[int, ...] | list[int]) -> tuple[bytes, bytes]:
@@ -370,21 +384,48 @@ class Calibration:
             rot = np.eye(6)
             rot[:3, :3] = rot[3:, 3:] = frame
             self.si = rot @ self.sensor_si
-        self._rows = tuple(tuple(row) for row in self.si.tolist())  # for wrench(): floats, not numpy
+        self._coefficients = tuple(self.si.ravel().tolist())  # for wrench(): 36 floats, row-major, not numpy
 
     @property
     def units(self) -> tuple[str, str]:
         return FORCE_UNITS[self.force_unit][0], TORQUE_UNITS[self.torque_unit][0]
 
-    def wrench(self, sg: tuple[int, ...], bias: np.ndarray, status: int = 0, sample: int = 0) -> Wrench:
+    def wrench(
+        self, sg: tuple[int, ...], bias: np.ndarray | tuple[float, ...], status: int = 0, sample: int = 0
+    ) -> Wrench:
         """``C · (sg − bias)`` in N and N·m."""
         # Plain Python, each row summed left to right: in the 1 kHz loop, with numpy's code cold
         # between cycles, the numpy product cost ~10-20 µs a sample (a tenth of a flat-out cycle),
-        # this ~3 µs; and the floats no longer depend on which BLAS kernel the CPU picks (the
-        # same file from the same seed on every machine).
+        # this ~1 µs; and the floats no longer depend on which BLAS kernel the CPU picks (the
+        # same file from the same seed on every machine). Written out with the 36 coefficients
+        # as locals: a loop over the rows (or a list comprehension's own frame) cost half as much
+        # again. Same operations in the same order as the loop: the same bits.
         b0, b1, b2, b3, b4, b5 = bias.tolist() if isinstance(bias, np.ndarray) else bias
-        d0, d1, d2, d3, d4, d5 = sg[0] - b0, sg[1] - b1, sg[2] - b2, sg[3] - b3, sg[4] - b4, sg[5] - b5
-        fx, fy, fz, tx, ty, tz = [
-            c0 * d0 + c1 * d1 + c2 * d2 + c3 * d3 + c4 * d4 + c5 * d5 for c0, c1, c2, c3, c4, c5 in self._rows
-        ]
-        return Wrench(fx, fy, fz, tx, ty, tz, status, sample)
+        g0, g1, g2, g3, g4, g5 = sg
+        d0, d1, d2, d3, d4, d5 = g0 - b0, g1 - b1, g2 - b2, g3 - b3, g4 - b4, g5 - b5
+        (
+            m00, m01, m02, m03, m04, m05,
+            m10, m11, m12, m13, m14, m15,
+            m20, m21, m22, m23, m24, m25,
+            m30, m31, m32, m33, m34, m35,
+            m40, m41, m42, m43, m44, m45,
+            m50, m51, m52, m53, m54, m55,
+        ) = self._coefficients  # fmt: skip
+        return _new_tuple(
+            Wrench,
+            (
+                m00 * d0 + m01 * d1 + m02 * d2 + m03 * d3 + m04 * d4 + m05 * d5,
+                m10 * d0 + m11 * d1 + m12 * d2 + m13 * d3 + m14 * d4 + m15 * d5,
+                m20 * d0 + m21 * d1 + m22 * d2 + m23 * d3 + m24 * d4 + m25 * d5,
+                m30 * d0 + m31 * d1 + m32 * d2 + m33 * d3 + m34 * d4 + m35 * d5,
+                m40 * d0 + m41 * d1 + m42 * d2 + m43 * d3 + m44 * d4 + m45 * d5,
+                m50 * d0 + m51 * d1 + m52 * d2 + m53 * d3 + m54 * d4 + m55 * d5,
+                status,
+                sample,
+            ),
+        )
+
+
+#: ``Wrench``'s generated ``__new__`` is a Python function; the tuple's own is the same object
+#: without that call (all eight fields given).
+_new_tuple = tuple.__new__

@@ -8,7 +8,7 @@ A PDO's payload is its mapped objects packed little-endian in mapping order (CiA
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from .objects import spec
 
@@ -24,26 +24,24 @@ class FrameLengthError(ValueError):
 class PdoCodec:
     """Packs and unpacks one PDO mapping (a sequence of object indices)."""
 
-    __slots__ = ("_struct", "names", "objects", "size")
+    __slots__ = ("names", "objects", "pack", "size", "unpack")
 
     def __init__(self, objects: Sequence[int]) -> None:
         specs = [spec(i) for i in objects]
         self.objects = tuple(objects)
         self.names = tuple(s.name for s in specs)
-        self._struct = struct.Struct("<" + "".join(s.fmt for s in specs))
-        self.size = self._struct.size
+        codec = struct.Struct("<" + "".join(s.fmt for s in specs))
+        self.size = codec.size
+        # The struct's own bound methods, not wrappers: one Python call less per PDO at 1 kHz.
+        #: ``pack(*values) -> bytes``
+        self.pack: Callable[..., bytes] = codec.pack
+        #: ``unpack(data) -> tuple``; raises :class:`struct.error` on a wrong length (callers check first)
+        self.unpack: Callable[[bytes | bytearray], tuple[int, ...]] = codec.unpack
         if self.size > 8:
             raise ValueError(
                 f"PDO mapping {[f'0x{i:04X}' for i in objects]} is {self.size} bytes; "
                 "a classic CAN frame carries 8"
             )
-
-    def pack(self, *values: int) -> bytes:
-        return self._struct.pack(*values)
-
-    def unpack(self, data: bytes | bytearray) -> tuple[int, ...]:
-        """Unpack ``data``; raises :class:`struct.error` on a wrong length (callers check first)."""
-        return self._struct.unpack(data)
 
     def mapping_entries(self) -> list[int]:
         """The 32-bit mapping entries (index << 16 | sub << 8 | bits) for 0x16xx / 0x1Axx."""
