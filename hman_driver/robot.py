@@ -82,6 +82,21 @@ class Command:
     u_tangential: float = 0.0
 
 
+def _applied(u_normal: float, u_tangential: float) -> Command:
+    """``Command(u_normal, u_tangential)`` for :meth:`HMan.write`'s return, once a cycle: the
+    frozen dataclass's generated ``__init__`` (a Python frame calling ``object.__setattr__``
+    twice) cost more than the rest of the conversion back; its slots' own setters are C calls."""
+    cmd = _new_object(Command)
+    _set_u_normal(cmd, u_normal)
+    _set_u_tangential(cmd, u_tangential)
+    return cmd
+
+
+_new_object = object.__new__
+_set_u_normal = Command.__dict__["u_normal"].__set__
+_set_u_tangential = Command.__dict__["u_tangential"].__set__
+
+
 @dataclass
 class BusStats:
     frames_rx: int = 0
@@ -617,7 +632,7 @@ class HMan:
                 hook(now, msg.arbitration_id, msg.data, False)
         sent = self.torque_sent = (permille_to_torque(pm[0], r1), permille_to_torque(pm[1], r2))
         un, ut = self.kin.torques_to_forces(*sent)
-        return Command(un, ut)
+        return _applied(un, ut)
 
     def resume_supervision(self, max_frames: int = 100_000) -> int:
         """Call when the bus was not read for a while (e.g. between set-up and a trial).
