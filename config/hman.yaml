@@ -124,7 +124,10 @@ actions:
   indentation: {amplitude_m: 0.01, angular_frequency_rad_per_s: 8.0, offset_m: 0.01, duration_s: 20.0,
                 max_force_n: 8.0, min_force_n: 1.0, approach_s: 0.5,   # scaled down on stiff objects (probe κ)
                 # force mode: ω = 8·√(κ_probe/2000) rad/s up to 80 (steel ~78): d·ẋ above the noise
-                force_frequency_kappa_n_per_m: 2000.0, max_force_angular_frequency_rad_per_s: 80.0}
+                force_frequency_kappa_n_per_m: 2000.0, max_force_angular_frequency_rad_per_s: 80.0,
+                # the entry into the surface gives up (condition "action") this far beyond its end
+                # point or after this long: a surface that gives way under the force-mode entry
+                max_entry_travel_m: 0.005, max_entry_s: 2.0}
   sliding: {speed_m_per_s: 0.04, normal_force_n: 4.0, duration_s: 2.0}   # normal axis in force mode
   # after a trial (hman run --home, hman session): off the object, back to x⊥ = x∥ = 0
   home: {speed_m_per_s: 0.05, tolerance_m: 0.001, settle_s: 0.2}   # peak speed of each move

@@ -143,6 +143,8 @@ BOUNDS: dict[str, Bound] = {
     "actions.indentation.max_force_n": positive("N"),
     "actions.indentation.min_force_n": non_negative("N"),
     "actions.indentation.approach_s": non_negative("seconds"),
+    "actions.indentation.max_entry_travel_m": positive("metres"),
+    "actions.indentation.max_entry_s": positive("seconds"),
     "actions.indentation.force_frequency_kappa_n_per_m": non_negative("N/m (0: the paper's ω)"),
     "actions.indentation.max_force_angular_frequency_rad_per_s": positive("rad/s"),
     "actions.sliding.speed_m_per_s": positive("m/s"),
@@ -221,6 +223,10 @@ def check_config(cfg: HManConfig) -> None:
     if ind.min_force_n >= ind.max_force_n:
         raise BoundError(
             "actions.indentation.min_force_n", ind.min_force_n, f"below max_force_n = {ind.max_force_n:g} N"
+        )
+    if ind.max_entry_s <= ind.approach_s:  # every entry takes approach_s at least
+        raise BoundError(
+            "actions.indentation.max_entry_s", ind.max_entry_s, f"above approach_s = {ind.approach_s:g} s"
         )
     home = cfg.actions.home
     if home.speed_m_per_s >= cfg.safety.max_speed_m_per_s:  # the way home would stop the trial

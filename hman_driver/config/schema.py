@@ -398,6 +398,13 @@ class IndentationConfig:
     max_force_n: float = 8.0
     min_force_n: float = 1.0  # the scaled indentation's lowest force (stays in contact)
     approach_s: float = 0.5  # the last millimetre into the surface, slowly (no impact)
+    # The entry's bounds (the approach's last part, into the surface): a surface that gives way
+    # would let a force-mode entry (it presses at min_force_n until the force is there) creep on
+    # to the workspace limit. Farther than max_entry_travel_m beyond where the entry should end
+    # (force mode: the surface found; position mode: the surface + the scaled offset), or longer
+    # than max_entry_s in it, and the indentation stops: ActionError, the "action" condition.
+    max_entry_travel_m: float = 0.005
+    max_entry_s: float = 2.0
     # Force mode only: ω = angular_frequency·√(κ_probe / force_frequency_kappa_n_per_m), between the
     # paper's ω and max_force_angular_frequency (a fixed fraction of the contact's natural frequency
     # √(κ/m)): on a stiff object the indentation velocity, hence d·ẋ, grows with ω. 0 = paper's ω.

@@ -9,7 +9,12 @@ and on steel the allowed deformation is a few µm, below what position control c
 The paper's soft objects keep its trajectory. On a stiff object the force sine's ω is raised with
 √κ_probe (:func:`force_frequency`), so the indentation velocity clears the encoder's resolution.
 The approach moves quickly to 1 mm off the surface, then slowly in, so a stiff object is not
-struck."""
+struck.
+
+The entry is bounded (``max_entry_travel_m`` beyond where it should end, ``max_entry_s``): a
+surface that gives way under it (the force-mode entry presses at ``min_force_n`` until the force
+is there) would otherwise let the finger creep on to the workspace limit, 25 s later in a soak
+trial; the :class:`ActionError` is the supervisor's ``action`` condition (quick stop or retract)."""
 
 from __future__ import annotations
 
@@ -18,7 +23,7 @@ import math
 from hman_driver.config.schema import IndentationConfig
 from hman_driver.robot import RobotState
 
-from .base import Action, Context, Setpoint, min_jerk, move_time
+from .base import Action, ActionError, Context, Setpoint, min_jerk, move_time
 
 STANDOFF_M = 0.001
 
@@ -92,6 +97,8 @@ class Indentation(Action):
         self.a = st.x_normal
         self.standoff = ctx.surface() - STANDOFF_M
         self.b = ctx.surface() + self.scale * self.cfg.offset_m
+        # where the entry ends: the force-mode press stays within min_force_n/κ_probe of the surface
+        self.entry_end = ctx.surface() if self.force_mode else self.b
         if self.a < self.standoff:
             self.t_move = move_time(self.standoff - self.a, speed=0.02, minimum=0.3)
             self._phase(t, ctx, "approach")
@@ -108,6 +115,7 @@ class Indentation(Action):
                 self._phase(t, ctx, "enter")
             return Setpoint(r, rd, self.x_t, 0.0)
         if self.phase == "enter":
+            self._check_entry(tau, st)
             if self.force_mode:
                 # press with the minimum force until the contact has settled
                 if tau >= cfg.approach_s and st.force_normal > 0.5 * cfg.min_force_n:
@@ -129,3 +137,19 @@ class Indentation(Action):
             )
         r, rd = indentation_reference(cfg, ctx.surface(), tau, self.scale)
         return Setpoint(r, rd, self.x_t, 0.0, done=done)
+
+    def _check_entry(self, tau: float, st: RobotState) -> None:
+        """The entry's travel and time bounds: :class:`ActionError` naming the one exceeded."""
+        cfg = self.cfg
+        beyond = st.x_normal - self.entry_end
+        if beyond > cfg.max_entry_travel_m:
+            raise ActionError(
+                f"indentation: the entry went {beyond * 1e3:.1f} mm beyond its end point x⊥ = "
+                f"{self.entry_end:.5f} m (limit actions.indentation.max_entry_travel_m = "
+                f"{cfg.max_entry_travel_m} m, f⊥ = {st.force_normal:.2f} N): the surface gave way"
+            )
+        if tau > cfg.max_entry_s:
+            raise ActionError(
+                f"indentation: no contact force after {tau:.2f} s of entry (limit actions.indentation."
+                f"max_entry_s = {cfg.max_entry_s} s, f⊥ = {st.force_normal:.2f} N at x⊥ = {st.x_normal:.5f} m)"
+            )

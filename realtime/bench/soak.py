@@ -60,11 +60,13 @@ LAST_INJECTION_S = 3.5  # the trial ends at ~4.16 s of robot time; the slowest d
 #: others use (0.1, LAST_INJECTION_S). Measured on the matrix's trial, flat out (lockstep: the same
 #: cycles as paced):
 WINDOWS: dict[str, tuple[float, float]] = {
-    # A surface giving way is caught by the surface search's probe-depth limit ("action"). Later,
-    # in the indentation, nothing is unsafe about a softer surface and nothing stops: injected at
-    # 2.5, 3.0, 3.5 s the trial completed; at 2.0 s (the indentation's approach) the finger crept
-    # on until the workspace limit stopped it 25.8 s later.
-    "surface-gives-way": (0.1, 1.5),
+    # A surface giving way is caught by the surface search's probe-depth limit ("action"), and in
+    # the indentation's entry (1.70 to ~2.2 s) by its travel bound (actions.indentation.
+    # max_entry_travel_m, "action": injected at 1.9, 2.0, 2.1 s, stopped 5.0 mm beyond the
+    # surface; before that bound the finger crept on to the workspace limit, 25.8 s later). Later,
+    # in the indentation proper, nothing is unsafe about a softer surface and nothing stops:
+    # injected at 2.5, 3.0, 3.5 s the trial completed.
+    "surface-gives-way": (0.1, 2.0),
     # The torque-following check needs the command to move more than safety.max_torque_error_nm
     # away from the drive's last target: injected at 2.5, 3.0, 3.5 s the rest of the indentation
     # never did (the trial completed); at 0.1 to 2.0 s it was detected 489 to 2279 cycles later.
