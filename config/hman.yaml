@@ -35,7 +35,7 @@ drives:
   state_timeout_s: 1.0        # per 402 state transition
   boot_timeout_s: 2.0         # per boot-up wait (a second one follows an NMT reset node)
   # PDO mapping written into both drives over SDO at start-up. The 1 kHz path carries only what
-  # changes every cycle; control/status words travel on change. Worst case 77 % of 1 Mbit/s at 1 kHz.
+  # changes every cycle; control/status words travel on change. Worst case 78 % of 1 Mbit/s at 1 kHz.
   pdos:
     - {direction: rx, number: 1, transmission: sync,  objects: [0x6071]}          # target torque
     - {direction: rx, number: 2, transmission: event, objects: [0x6040]}          # controlword
@@ -144,6 +144,10 @@ safety:
   max_error_frames: 100
   max_torque_error_nm: 0.02     # torque actual (0x6077) vs the torque sent, the actuation delay allowed for
   max_torque_error_cycles: 20
+  # every 20 cycles one drive's target torque 0x6071 is read back by SDO (the drives in turn: each
+  # every 40 ms) and compared with the counts sent: a drive that does not take its RPDOs (0: off;
+  # 2 frames of 8 bytes per read, docs/bus-budget.md)
+  torque_readback_cycles: 20
   # quick_stop | retract | hold (go on with the measured state, the estimate frozen) | warn
   estimator_reaction: quick_stop
   # condition → reaction over the defaults (docs/faults.md lists them and what each may have);

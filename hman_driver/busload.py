@@ -107,6 +107,9 @@ def cycle_budget(cfg: HManConfig) -> BusBudget:
     lines.append(BudgetLine("force sensor gauges reply 1/2 (opcode 0)", 1, REPLY_LENGTH[OP_READ_GAUGES]))
     lines.append(BudgetLine("force sensor gauges reply 2/2 (opcode 1)", 1, REPLY_LENGTH[OP_GAUGES_B]))
     d = cfg.drives
+    every = cfg.safety.torque_readback_cycles
+    if every > 0:  # the supervisor's SDO read-back of 0x6071 (hman_driver.readback): request + answer
+        lines.append(BudgetLine(f"SDO read-back of 0x6071, one drive every {every} cycles", 2.0 / every, 8))
     lines.append(BudgetLine("drive heartbeats", n * period_ms / max(d.heartbeat_producer_ms, 1), 1))
     if d.master_heartbeat_ms > 0:
         lines.append(BudgetLine("master heartbeat", period_ms / d.master_heartbeat_ms, 1))

@@ -43,6 +43,7 @@ from .drive_errors import DriveConfigError
 from .heartbeat import HeartbeatMonitor
 from .kinematics import HManKinematics
 from .netft import NetFtClient, SensorSetupError
+from .readback import SDO_REQUEST_BASE
 from .transport import master_receive_ids, open_bus
 
 log = logging.getLogger(__name__)
@@ -142,6 +143,10 @@ class HMan:
         self.emcy_log: list = []  # every decoded hman_driver.emcy.Emcy, in arrival order (the supervisor's)
         self.can_errors: list[str] = []  # each error frame's class (codecs.can_error.classify)
         self.torque_sent: tuple[float, float] = (0.0, 0.0)  # N·m in the last RPDOs, after quantising and clipping
+        self.permille_sent: tuple[int, int] = (0, 0)  # the same in the RPDOs' counts (0x6071, ‰)
+        #: per drive, the last SDO answer heard in the cyclic phase (the supervisor's read-back of
+        #: 0x6071, hman_driver.readback: it takes and clears it), None while none came
+        self.sdo_answers: list[bytes | None] = [None] * len(self.cfg.drives.nodes)
         #: the time the drives' heartbeats are judged on (heartbeat_timeout_s); a flat-out run on
         #: the built-in emulator gives it the emulator's lockstep time (sim_backend.Emulator.lockstep)
         self.clock: Callable[[], float] = time.perf_counter
@@ -478,8 +483,14 @@ class HMan:
 
             return emcy
         if role.kind == SDO_RESPONSE:
-            # In the cyclic phase: a late answer to a timed-out request; ignore.
-            return lambda cid, data, now: None
+            # In the cyclic phase: the answer to a read-back (send_sdo), kept for whoever asked
+            # (a late answer to a timed-out set-up request is kept too, and not what they asked).
+            answers, d = self.sdo_answers, role.index
+
+            def sdo_response(cid: int, data: bytes, now: float) -> None:
+                answers[d] = bytes(data)
+
+            return sdo_response
         raise ValueError(f"no handler for {role}")
 
     def _bad_length(self, can_id: int, got: int, expected: int, what: str) -> None:
@@ -572,6 +583,7 @@ class HMan:
             if hook is not None:
                 hook(time.time(), msg.arbitration_id, bytes(msg.data), False)
         self.stats.frames_tx += len(self._rpdo_sync)
+        self.permille_sent = pm
         sent = self.torque_sent = (permille_to_torque(pm[0], r1), permille_to_torque(pm[1], r2))
         un, ut = self.kin.torques_to_forces(*sent)
         return Command(un, ut)
@@ -605,6 +617,15 @@ class HMan:
 
     def drive_states(self) -> list[DriveState]:
         return [decode_state(v["statusword"]) for v in self._values]
+
+    def send_sdo(self, d: int, data: bytes) -> None:
+        """One SDO request (8 bytes) to drive index ``d`` in the cyclic phase, without waiting:
+        its answer lands in :attr:`sdo_answers` (the supervisor's read-back of 0x6071)."""
+        msg = can.Message(arbitration_id=SDO_REQUEST_BASE + self.node_ids[d], data=data, is_extended_id=False)
+        self.bus.send(msg)
+        self.stats.frames_tx += 1
+        if self.frame_hook is not None:
+            self.frame_hook(time.time(), msg.arbitration_id, bytes(data), False)
 
     def send_controlword(self, d: int, word: int) -> None:
         """Controlword to drive index ``d`` through its event RPDO (construction refuses a mapping

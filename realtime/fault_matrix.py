@@ -120,15 +120,17 @@ def run_fault(
     workdir: Path,
     seed: int = 0,
     reactions: dict[str, str] | None = None,
+    at_s: float = INJECT_AT_S,
 ) -> tuple[Row, Any, Any]:
     """:func:`run_row` and what it looked at: the emulator (its drives after the shutdown; its
     injector's ``at_stop``, the robot when the trial returned) and the recording read back (None
-    if it could not be read). ``reactions``: ``safety.reactions`` for this run."""
+    if it could not be read). ``reactions``: ``safety.reactions`` for this run; ``at_s``: when
+    the fault comes (s into the trial)."""
     from .cli.run_cmd import run_trial
 
     name = spec.partition(":")[0].partition("@")[0]
     path = workdir / f"{name}{'-' + '-'.join(sorted(reactions.values())) if reactions else ''}.mcap"
-    args = trial_args(spec, path, config=config, seed=seed)
+    args = trial_args(spec, path, config=config, seed=seed, at_s=at_s)
     cfg = trial_config(args, reactions)
     done = run_trial(args, cfg, ACTIONS, say=None)
     return measure(spec, done, cfg, path, reactions)

@@ -28,6 +28,7 @@ from hman_driver.cia402 import DriveState, decode_state
 from hman_driver.config.reactions import CONDITIONS, HOLD, QUICK_STOP, RETRACT, STOPPING, WARN
 from hman_driver.config.schema import SafetyConfig
 from hman_driver.heartbeat import NMT_OPERATIONAL, nmt_state_name
+from hman_driver.readback import TARGET_TORQUE, ReadbackError, upload_request, upload_value
 from hman_driver.robot import RobotState
 
 __all__ = [
@@ -38,6 +39,11 @@ __all__ = [
 REACTIONS = {k: c.default for k, c in CONDITIONS.items()}
 #: what a retract watches itself (it starts beyond these limits); the supervisor skips them meanwhile
 RETRACT_WATCHES = frozenset({"force_normal", "force_tangential", "workspace", "speed", "estimator"})
+
+#: read-backs of 0x6071 in a row a drive leaves unanswered (or refuses) before it is a stop: its
+#: commands can no longer be checked
+MAX_UNANSWERED_READBACKS = 3
+_READBACK_REQUEST = upload_request(*TARGET_TORQUE)
 
 #: drive states that stop a dry run (its drives are never enabled)
 _NOT_IN_DRY_RUN = (DriveState.OPERATION_ENABLED, DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
@@ -81,6 +87,22 @@ class Supervisor:
         # torque_lag_cycles cycles earlier (actuation_delay_cycles + 1)
         self._sent: collections.deque[tuple[float, float]] = collections.deque(maxlen=torque_lag_cycles)
         self.torque_off = 0
+        # The read-back of 0x6071 (hman_driver.readback): every torque_readback_cycles one
+        # request, the drives in turn. While a drive's request is out, _window[d] holds every
+        # count sent to it since the last one before the request: a drive may answer before or
+        # after the next RPDO arrives (and take a sync RPDO into 0x6071 on receipt or at SYNC).
+        n = len(node_ids)
+        self._rb_every = cfg.torque_readback_cycles if robot is not None else 0
+        self._rb_countdown = self._rb_every
+        self._rb_turn = 0
+        self._rb_window: list[list[int] | None] = [None] * n
+        self._rb_out = 0  # drives with a request out
+        self._rb_unanswered = [0] * n
+        self._rb_why = [""] * n  # the last refusal (an SDO abort) of each drive's read-back
+        self.readbacks = 0  # answers checked (for tests and the report)
+        self._nmt_passed: object = None  # the last NMT states / statuswords that passed their check
+        self._sw_passed: object = None
+        self._lag = torque_lag_cycles
         self._last_wrench: object = None
         self._emcy_seen = len(robot.emcy_log) if robot is not None else 0
         self._err_seen = len(robot.can_errors) if robot is not None else 0
@@ -110,6 +132,12 @@ class Supervisor:
         self._check_drives(st, lost)
         if self.robot is not None:
             self._check_torque(st)
+            if self._rb_out:
+                self._check_readback(st.t)
+            if self._rb_every:
+                self._rb_countdown -= 1
+                if self._rb_countdown <= 0:
+                    self._request_readback(st.t)
         self._check_sensor(st)
         self._check_motion(st)
 
@@ -144,6 +172,24 @@ class Supervisor:
     def _check_drives(self, st: RobotState, lost: list[int]) -> None:
         if lost:
             self.stop("heartbeat_lost", f"heartbeat lost from node(s) {', '.join(map(str, lost))}", st.t)
+        # The NMT states and statuswords change a few times per trial: each is checked when it
+        # differs from the last that passed. Their conditions only stop (CONDITIONS: no warn),
+        # so a value that passed once passes again.
+        if st.nmt_state != self._nmt_passed:
+            self._check_nmt(st)
+            self._nmt_passed = st.nmt_state
+        if st.drives_fresh and st.force_fresh:
+            self.missed = 0
+        else:
+            self.missed += 1
+            if self.missed > self.cfg.max_missed_cycles:
+                what = "drive TPDOs" if not st.drives_fresh else "force sensor data"
+                self.stop("missed_cycles", f"{self.missed} consecutive cycles without {what}", st.t)
+        if st.drives_fresh and st.statusword != self._sw_passed:
+            self._check_statusword(st)
+            self._sw_passed = st.statusword
+
+    def _check_nmt(self, st: RobotState) -> None:
         for n, nmt in zip(self.node_ids, st.nmt_state, strict=True):
             if nmt == 0:
                 self.stop(
@@ -155,52 +201,108 @@ class Supervisor:
                     f"node {n} left NMT OPERATIONAL: its heartbeat reports {nmt_state_name(nmt)} (0x{nmt:02X})",
                     st.t,
                 )
-        if st.drives_fresh and st.force_fresh:
-            self.missed = 0
-        else:
-            self.missed += 1
-            if self.missed > self.cfg.max_missed_cycles:
-                what = "drive TPDOs" if not st.drives_fresh else "force sensor data"
-                self.stop("missed_cycles", f"{self.missed} consecutive cycles without {what}", st.t)
-        if st.drives_fresh:
-            for n, sw in zip(self.node_ids, st.statusword, strict=True):
-                # statusword travels on change: 0 means "not heard yet", not a state
-                if not sw:
-                    continue
-                state = decode_state(sw)
-                if self.drives_enabled and state is not DriveState.OPERATION_ENABLED:
-                    self.stop(
-                        "statusword",
-                        f"node {n} left OPERATION ENABLED: {state.value} (statusword 0x{sw:04X})",
-                        st.t,
-                    )
-                if not self.drives_enabled and state in _NOT_IN_DRY_RUN:
-                    self.stop(
-                        "statusword",
-                        f"node {n} is {state.value} during a dry run (statusword 0x{sw:04X}); "
-                        "a dry run never enables the drives",
-                        st.t,
-                    )
+
+    def _check_statusword(self, st: RobotState) -> None:
+        for n, sw in zip(self.node_ids, st.statusword, strict=True):
+            # statusword travels on change: 0 means "not heard yet", not a state
+            if not sw:
+                continue
+            state = decode_state(sw)
+            if self.drives_enabled and state is not DriveState.OPERATION_ENABLED:
+                self.stop(
+                    "statusword",
+                    f"node {n} left OPERATION ENABLED: {state.value} (statusword 0x{sw:04X})",
+                    st.t,
+                )
+            if not self.drives_enabled and state in _NOT_IN_DRY_RUN:
+                self.stop(
+                    "statusword",
+                    f"node {n} is {state.value} during a dry run (statusword 0x{sw:04X}); "
+                    "a dry run never enables the drives",
+                    st.t,
+                )
 
     def _check_torque(self, st: RobotState) -> None:
         sent = self._sent
         sent.append(self.robot.torque_sent)  # what the last cycle's RPDOs asked for
-        if not st.drives_fresh or len(sent) < sent.maxlen:
+        if not st.drives_fresh or len(sent) < self._lag:
             return
         tol = self.cfg.max_torque_error_nm
-        off = [n for n, a, s in zip(self.node_ids, st.torque, sent[0], strict=True) if abs(a - s) > tol]
-        if not off:
+        (a1, a2), (s1, s2) = st.torque, sent[0]  # the two drives of RobotState
+        if not (abs(a1 - s1) > tol or abs(a2 - s2) > tol):
             self.torque_off = 0
             return
         self.torque_off += 1
         if self.torque_off > self.cfg.max_torque_error_cycles:
-            i = self.node_ids.index(off[0])
+            i = 0 if abs(a1 - s1) > tol else 1
             self.stop(
                 "torque_ignored",
-                f"node {off[0]} does not follow its torque command: actual {st.torque[i]:.4f} N·m, sent "
+                f"node {self.node_ids[i]} does not follow its torque command: actual {st.torque[i]:.4f} N·m, sent "
                 f"{sent[0][i]:.4f} N·m, for {self.torque_off} cycles (safety.max_torque_error_nm = {tol})",
                 st.t,
             )
+
+    def _request_readback(self, t: float) -> None:
+        """This turn's drive: a read-back request, or (one still out) one more unanswered."""
+        self._rb_countdown = self._rb_every
+        d = self._rb_turn
+        self._rb_turn = (d + 1) % len(self.node_ids)
+        robot = self.robot
+        window = self._rb_window[d]
+        if window is None:
+            self._rb_window[d] = [robot.permille_sent[d]]
+            self._rb_out += 1
+        else:  # unanswered since its last turn: ask again, the window kept (a late answer is judged on it)
+            self._rb_unanswered[d] += 1
+            if self._rb_unanswered[d] >= MAX_UNANSWERED_READBACKS:
+                self._readback_lost(d, t)
+        robot.sdo_answers[d] = None  # an answer heard before this request is not its answer
+        robot.send_sdo(d, _READBACK_REQUEST)
+
+    def _check_readback(self, t: float) -> None:
+        """Each drive with a read-back out: the count sent since joins its window; an answer
+        is judged on it (a value in it: the drive took its RPDOs)."""
+        robot = self.robot
+        answers, sent = robot.sdo_answers, robot.permille_sent
+        for d, window in enumerate(self._rb_window):
+            if window is None:
+                continue
+            window.append(sent[d])
+            data = answers[d]
+            if data is None:
+                continue
+            answers[d] = None
+            try:
+                value = upload_value(data, *TARGET_TORQUE)
+            except ReadbackError as exc:  # refused: counts as unanswered at the drive's next turn
+                self._rb_why[d] = str(exc)
+                continue
+            if value is None:  # not the answer to this request (another object or service)
+                continue
+            self._rb_window[d] = None
+            self._rb_out -= 1
+            self._rb_unanswered[d] = 0
+            self.readbacks += 1
+            if value not in window:
+                self._readback_differs(d, value, window, t)
+
+    def _readback_differs(self, d: int, value: int, window: list[int], t: float) -> None:
+        sent = ", ".join(str(v) for v in dict.fromkeys(window))
+        self.stop(
+            "torque_ignored",
+            f"node {self.node_ids[d]} does not take its torque commands: its target torque 0x6071 reads "
+            f"{value} ‰ (SDO read-back), the commands sent meanwhile were {sent} ‰",
+            t,
+        )
+
+    def _readback_lost(self, d: int, t: float) -> None:
+        why = f" (last refusal: {self._rb_why[d]})" if self._rb_why[d] else ""
+        self.stop(
+            "torque_ignored",
+            f"node {self.node_ids[d]} left {self._rb_unanswered[d]} read-backs of its target torque 0x6071 "
+            f"(SDO, safety.torque_readback_cycles) in a row unanswered{why}: its commands cannot be checked",
+            t,
+        )
 
     def _check_sensor(self, st: RobotState) -> None:
         if st.sensor_fault:  # a critical status bit or a saturated gauge: the wrench is not valid

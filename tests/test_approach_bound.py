@@ -14,7 +14,6 @@ from hman_driver.robot import RobotState
 from realtime import fault_matrix
 from realtime.actions import ActionError, Context
 from realtime.actions.indentation import Indentation
-from realtime.cli.run_cmd import run_trial
 
 CFG = load_config()
 IND = CFG.actions.indentation
@@ -63,17 +62,11 @@ def test_a_surface_giving_way_in_the_entry_stops_the_trial_on_the_action_conditi
     """A real ``hman run`` trial (the fault matrix's: sponge 8 mm from home, flat out, recorded),
     the surface giving way 2.0 s in: in the entry, which runs from 1.70 to ~2.2 s (force mode,
     κ_probe 433 N/m). Injected at 1.9, 2.0 and 2.1 s the entry stopped 5.0 mm beyond the surface."""
-    at_s = 2.0
-    spec = "surface-gives-way:factor=0.01"
-    path = tmp_path / "gives.mcap"
-    args = fault_matrix.trial_args(spec, path, at_s=at_s)
-    cfg = fault_matrix.trial_config(args)
-    done = run_trial(args, cfg, fault_matrix.ACTIONS, say=None)
-    row, _, rec = fault_matrix.measure(spec, done, cfg, path)
-    assert done.fault == "action" and done.exit_code == 1, done.result.reason
-    assert "actions.indentation.max_entry_travel_m" in done.result.reason
+    row, _, rec = fault_matrix.run_fault("surface-gives-way:factor=0.01", workdir=tmp_path, at_s=2.0)
+    assert row.condition == "action" and row.exit_code == 1, row
+    assert rec is not None and rec.status["status"] == "aborted"
+    assert "actions.indentation.max_entry_travel_m" in rec.status["reason"]
     assert row.detected and row.samples_lost == 0, row
-    assert rec is not None and rec.status["status"] == "aborted" and "max_entry_travel_m" in rec.status["reason"]
     # detected while the finger crept: well before the 25 s it took to reach the workspace limit
     assert row.detect_cycles is not None and row.detect_cycles < 1000, row
     assert row.safe_cycles is not None and row.safe_cycles <= fault_matrix.SAFE_WITHIN_CYCLES, row

@@ -174,6 +174,12 @@ class FakeRobot:
         self.can_errors: list[str] = []
         self.stats = FakeStats()
         self.torque_sent = (0.0, 0.0)
+        self.permille_sent = (0, 0)
+        self.sdo_answers: list[bytes | None] = [None, None]
+        self.sdo_sent: list[tuple[int, bytes]] = []  # (drive index, data) of each SDO request
+
+    def send_sdo(self, d: int, data: bytes) -> None:
+        self.sdo_sent.append((d, data))
 
 
 def test_an_emcy_stops_naming_node_code_and_register() -> None:

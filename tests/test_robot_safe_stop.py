@@ -196,7 +196,10 @@ def test_a_controlword_without_an_event_rpdo_is_refused_before_set_up() -> None:
         PdoConfig("tx", 1, (0x6064, 0x6077), "sync"),
         PdoConfig("tx", 2, (0x6041,), "event"),
     )
-    cfg = dataclasses.replace(CFG, drives=dataclasses.replace(CFG.drives, pdos=pdos))
+    # without the SDO read-back of 0x6071 (13.5 bits per cycle): with it this mapping's 4-byte
+    # RPDO1 is 803 bits per cycle, above loop.max_bus_load, refused by the budget first
+    safety = dataclasses.replace(CFG.safety, torque_readback_cycles=0)
+    cfg = dataclasses.replace(CFG, drives=dataclasses.replace(CFG.drives, pdos=pdos), safety=safety)
     bus = can.Bus(interface="virtual", channel=f"cw-{uuid.uuid4().hex[:8]}")
     try:
         with pytest.raises(DriveConfigError, match=r"drives.pdos: expected the controlword 0x6040"):

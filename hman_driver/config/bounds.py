@@ -162,6 +162,7 @@ BOUNDS: dict[str, Bound] = {
     "safety.max_error_frames": within(0, 1_000_000, "frames"),
     "safety.max_torque_error_nm": positive("N·m"),
     "safety.max_torque_error_cycles": within(1, 1_000_000, "cycles"),
+    "safety.torque_readback_cycles": within(0, 1_000_000, "cycles (0: off)"),
     "safety.retract_clearance_m": Bound(0.0, 0.1, open_low=True, expected="a distance in metres in (0, 0.1]"),
     "safety.retract_speed_m_per_s": positive("m/s"),
     "safety.retract_max_force_n": positive("N"),

@@ -60,7 +60,11 @@ CONDITIONS: dict[str, Condition] = {
     ),
     "overrun": Condition(QUICK_STOP, _STOP_ONLY, "more consecutive late cycles than safety.max_overrun_cycles"),
     "torque_ignored": Condition(
-        QUICK_STOP, _STOP_ONLY, "torque actual (0x6077) away from the torque sent (safety.max_torque_error_*)"
+        QUICK_STOP,
+        _STOP_ONLY,
+        "a drive does not take its torque commands: its target torque 0x6071 read back by SDO is none "
+        "of the counts sent (safety.torque_readback_cycles), or its torque actual 0x6077 stays away "
+        "from the torque sent (safety.max_torque_error_*)",
     ),
     "bad_frames": Condition(WARN, (WARN, QUICK_STOP), "frames on our ids with a wrong length"),
     "can_error": Condition(

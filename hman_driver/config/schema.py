@@ -450,6 +450,9 @@ class SafetyConfig:
     max_error_frames: int = 100  # CAN error frames in a trial before a stop (error-passive, bus-off: at once)
     max_torque_error_nm: float = 0.02  # |torque actual 0x6077 − torque sent| beyond this ...
     max_torque_error_cycles: int = 20  # ... for this many consecutive cycles: the drive ignores its command
+    # every this many cycles one drive's target torque 0x6071 is read back by SDO (the drives in
+    # turn) and compared with the counts sent (hman_driver/readback.py); 0: off
+    torque_readback_cycles: int = 20
     estimator_reaction: Literal["quick_stop", "retract", "hold", "warn"] = "quick_stop"  # when the DEKF diverges
     # condition → reaction, over the defaults of hman_driver.config.reactions.CONDITIONS (which
     # also says which reactions each condition may have); estimator_reaction is reactions.estimator

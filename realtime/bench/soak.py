@@ -67,10 +67,10 @@ WINDOWS: dict[str, tuple[float, float]] = {
     # in the indentation proper, nothing is unsafe about a softer surface and nothing stops:
     # injected at 2.5, 3.0, 3.5 s the trial completed.
     "surface-gives-way": (0.1, 2.0),
-    # The torque-following check needs the command to move more than safety.max_torque_error_nm
-    # away from the drive's last target: injected at 2.5, 3.0, 3.5 s the rest of the indentation
-    # never did (the trial completed); at 0.1 to 2.0 s it was detected 489 to 2279 cycles later.
-    "ignore-torque": (0.1, 2.0),
+    # ignore-torque: the whole trial (the default). The read-back of 0x6071 (hman_driver.readback)
+    # finds it within a read-back or two wherever it comes; the torque-following check alone
+    # needed the command to move safety.max_torque_error_nm away from the drive's last target
+    # (injected at 3.0, 3.5 s never, the trial completed).
 }
 
 _CRITICAL_BITS = tuple(b for b, (_, critical) in STATUS_BITS.items() if critical)
