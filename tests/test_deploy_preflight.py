@@ -66,7 +66,8 @@ def test_a_healthy_emulated_robot_is_ready(capsys: pytest.CaptureFixture[str]) -
         }
         assert node["pdos"][2]["cob_id"] == f"0x18{n}"  # CiA 301 predefined TPDO1 = 0x180 + node
     assert out["sensor"]["serial"] == "EMULATED" and out["sensor"]["status_bits"] == []
-    assert out["bus"]["load_worst_case"] == pytest.approx(0.7648, abs=1e-4)  # docs/bus-budget.md: 76.5 %
+    # docs/bus-budget.md: 764.75 bits + the SDO read-back of 0x6071 (2 frames × 135 bits every 20 cycles)
+    assert out["bus"]["load_worst_case"] == pytest.approx(0.77825, abs=1e-4)  # 77.8 %
 
 
 def check_json(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, dict]:  # type: ignore[type-arg]
