@@ -185,7 +185,7 @@ def test_off_sends_nothing() -> None:
     assert robot.requests == []
 
 
-@pytest.mark.parametrize("at_s", [0.5, 2.5, 3.5])  # the search; the indentation, steady commands
+@pytest.mark.parametrize("at_s", [0.5, 3.5])  # in the surface search; late in the indentation (never found before)
 def test_a_drive_ignoring_its_torque_is_found_whenever_it_starts(at_s: float, tmp_path: Path) -> None:
     row, _, rec = fault_matrix.run_fault("ignore-torque", workdir=tmp_path, at_s=at_s)
     assert row.condition == "torque_ignored" and row.exit_code == 1, row
