@@ -398,6 +398,13 @@ class IndentationConfig:
     max_force_n: float = 8.0
     min_force_n: float = 1.0  # the scaled indentation's lowest force (stays in contact)
     approach_s: float = 0.5  # the last millimetre into the surface, slowly (no impact)
+    # The entry's bounds (the approach's last part, into the surface): a surface that gives way
+    # would let a force-mode entry (it presses at min_force_n until the force is there) creep on
+    # to the workspace limit. Farther than max_entry_travel_m beyond where the entry should end
+    # (force mode: the surface found; position mode: the surface + the scaled offset), or longer
+    # than max_entry_s in it, and the indentation stops: ActionError, the "action" condition.
+    max_entry_travel_m: float = 0.005
+    max_entry_s: float = 2.0
     # Force mode only: ω = angular_frequency·√(κ_probe / force_frequency_kappa_n_per_m), between the
     # paper's ω and max_force_angular_frequency (a fixed fraction of the contact's natural frequency
     # √(κ/m)): on a stiff object the indentation velocity, hence d·ẋ, grows with ω. 0 = paper's ω.
@@ -443,6 +450,9 @@ class SafetyConfig:
     max_error_frames: int = 100  # CAN error frames in a trial before a stop (error-passive, bus-off: at once)
     max_torque_error_nm: float = 0.02  # |torque actual 0x6077 − torque sent| beyond this ...
     max_torque_error_cycles: int = 20  # ... for this many consecutive cycles: the drive ignores its command
+    # every this many cycles one drive's target torque 0x6071 is read back by SDO (the drives in
+    # turn) and compared with the counts sent (hman_driver/readback.py); 0: off
+    torque_readback_cycles: int = 20
     estimator_reaction: Literal["quick_stop", "retract", "hold", "warn"] = "quick_stop"  # when the DEKF diverges
     # condition → reaction, over the defaults of hman_driver.config.reactions.CONDITIONS (which
     # also says which reactions each condition may have); estimator_reaction is reactions.estimator
