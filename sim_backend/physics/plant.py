@@ -16,7 +16,9 @@ period ``π√(m⊥/κ)`` spans at least ``impact_steps`` sub-steps (:data:`IMPA
 touch-down sub-step is rewound to the crossing of the surface.  Out of contact, when the period
 provably cannot reach the surface, the free flight is integrated in closed form (one evaluation
 instead of ``substeps``): approach and retraction are spent in free space, and this
-keeps the emulator's 1 kHz loop cheap.
+keeps the emulator's 1 kHz loop cheap.  In slow (Kelvin–Voigt) contact the same holds for periods
+that provably stay linear (no lift-off, no stick/slip transition): they are one product with the
+exact period map of :mod:`.linear` (:meth:`Plant._linear_contact`), most of an indentation or a slide.
 
 The sub-step code is plain Python on floats: numpy's per-call overhead on scalars would cost more
 than the arithmetic.
@@ -33,6 +35,7 @@ from hman_driver.config.schema import PlantConfig
 
 from .contact import SurfaceParams, hunt_crossley_x
 from .friction import coulomb_substep
+from .linear import kv_propagator
 
 # An impact phase starts at touch-down when the approach speed exceeds this (m/s). Below it the
 # contact is a slow landing and Kelvin–Voigt governs from the first instant; the force step d·δ̇ that
@@ -113,6 +116,7 @@ class Plant:
         self._push_min = DRIVEN_PUSH_NOISE_SIGMAS * self._noise
         self._impact_steps = int(impact_steps)
         self._free_dt = -1.0  # cache of the closed-form free-flight coefficients for one dt
+        self._kv_dt = -1.0  # cache of the exact Kelvin–Voigt period map for one dt and surface
         self._set_surface(surface)
         self.reset()
 
@@ -121,6 +125,7 @@ class Plant:
         if self._bilateral and surface is None:
             raise ValueError("bilateral=True needs a surface")
         self._surface = surface
+        self._kv_dt = -1.0
         if surface is None:
             self._x0 = math.inf
             self._kappa = self._d = self._mu = 0.0
@@ -280,7 +285,11 @@ class Plant:
         else:
             fdn = float(u_normal)
             fdt = float(u_tangential)
-        if not self._contact and self._free_flight(fdn, fdt, dt):
+        if self._contact:
+            if not self._impact and not self._bilateral and self._linear_contact(fdn, fdt, dt):
+                self._t += dt
+                return
+        elif self._free_flight(fdn, fdt, dt):
             self._t += dt
             return
         if self._bilateral:
@@ -340,6 +349,97 @@ class Plant:
         self._vt = vt * at + fdt * pt
         self._fn = 0.0
         self._ft = 0.0
+        return True
+
+    def _kv_map(self, dt: float) -> tuple[float, ...]:
+        """The exact Kelvin–Voigt period map for ``dt`` (:func:`.linear.kv_propagator`) followed by
+        the bound factors of :meth:`_linear_contact`; cached per surface and ``dt``."""
+        if dt != self._kv_dt:
+            kappa, d, mn, b = self._kappa, self._d, self._mn, self._b
+            at, pt = self._free_coeffs(dt)[4::2]
+            self._kv = (
+                *kv_propagator(mn, self._mt, b, kappa, d, self._mu, dt),
+                # |m⊥ a⊥| = |κ(δ − δ*) + (d + b)v⊥| ≤ √(2E)·√(κ + (d + b)²/m⊥) and
+                # |f⊥ − u⊥| = |κ(δ − δ*) + d v⊥| ≤ √(2E)·√(κ + d²/m⊥) (Cauchy–Schwarz)
+                math.sqrt(kappa + (d + b) ** 2 / mn) / mn,
+                math.sqrt(kappa + d * d / mn),
+                1.0 / math.sqrt(mn),  # |v⊥| ≤ √(2E)/√m⊥
+                1.0 / math.sqrt(kappa),  # |δ − δ*| ≤ √(2E)/√κ
+                at,  # free flight along ∥ (the comparison solution of the sliding test)
+                pt,
+            )
+            self._kv_dt = dt
+        return self._kv
+
+    def _linear_contact(self, fdn: float, fdt: float, dt: float) -> bool:
+        """Integrate a period of Kelvin–Voigt contact exactly (:mod:`.linear`) if it provably stays
+        linear: δ > 0 and f⊥ > 0 throughout, and the finger either stuck along ∥ with
+        ``|u∥| ≤ μ f⊥`` throughout or sliding one way outside the stiction band throughout.
+
+        The proof: about the period's equilibrium (δ* = u⊥/κ, v⊥ = 0) the energy
+        ``E = κ(δ − δ*)²/2 + m⊥ v⊥²/2`` cannot grow (d + b ≥ 0), which bounds |v⊥|, |a⊥| and
+        |f⊥ − u⊥| over the period; f⊥ and δ also move at most dt·max|ḟ⊥| and dt·max|v⊥|. Along ∥,
+        v∥ is compared with the solution under the largest friction the bounds allow (the
+        comparison solution is monotone, so its end and start bound it).
+        Returns False (nothing changed) when any of this fails: the sub-steps then take the period.
+        """
+        (dd, dv, du, vd, vv, vu, td, tv, tu, tt, tf, xd, xv, xu, xt, xf,
+         k_acc, k_force, inv_sqrt_m, inv_sqrt_k, at, pt) = (
+            self._kv if dt == self._kv_dt else self._kv_map(dt)
+        )  # fmt: skip
+        kappa, d = self._kappa, self._d
+        delta = self._xn - self._x0
+        vn = self._vn
+        delta_eq = fdn / kappa
+        ed = delta - delta_eq
+        r = math.sqrt(kappa * ed * ed + self._mn * vn * vn)  # √(2E)
+        a_max = r * k_acc
+        v_max = r * inv_sqrt_m
+        v_reach = (vn if vn > 0.0 else -vn) + dt * a_max
+        if v_reach < v_max:
+            v_max = v_reach
+        fn0 = kappa * delta + d * vn
+        dfn = dt * (kappa * v_max + d * a_max)
+        df_energy = r * k_force
+        fn_lo = fn0 - dfn
+        if fn_lo < fdn - df_energy:
+            fn_lo = fdn - df_energy
+        if fn_lo <= 0.0 or (delta - dt * v_max <= 0.0 and delta_eq - r * inv_sqrt_k <= 0.0):
+            return False
+        delta_end = dd * delta + dv * vn + du * fdn
+        vn_end = vd * delta + vv * vn + vu * fdn
+        fn_end = kappa * delta_end + d * vn_end
+        if delta_end <= 0.0 or fn_end <= 0.0:  # rounding at a bound of zero: let the sub-steps decide
+            return False
+        mu, v_stick = self._mu, self._v_stick
+        vt = self._vt
+        fc_lo = mu * fn_lo
+        if vt == 0.0 and v_stick > 0.0 and -fc_lo <= fdt <= fc_lo and fc_lo > 0.0:
+            ft = fdt  # stuck throughout: the force that holds the finger; v∥ stays 0
+        else:
+            if mu == 0.0:
+                sg = 1.0  # no friction: the coupling terms are 0 and ∥ is free flight
+            else:
+                fn_hi = fn0 + dfn
+                if fn_hi > fdn + df_energy:
+                    fn_hi = fdn + df_energy
+                if vt >= v_stick:
+                    sg = 1.0
+                    if vt * at + (fdt - mu * fn_hi) * pt < v_stick:  # v∥ under the most friction
+                        return False
+                elif vt <= -v_stick:
+                    sg = -1.0
+                    if vt * at + (fdt + mu * fn_hi) * pt > -v_stick:
+                        return False
+                else:
+                    return False
+            self._xt += sg * (xd * delta + xv * vn + xu * fdn) + xt * vt + xf * fdt
+            self._vt = vt = sg * (td * delta + tv * vn + tu * fdn) + tt * vt + tf * fdt
+            ft = sg * mu * fn_end
+        self._xn = self._x0 + delta_end
+        self._vn = vn_end
+        self._fn = fn_end
+        self._ft = _report_friction(ft, vt, mu * fn_end, v_stick)
         return True
 
     def _step_unilateral(self, fdn: float, fdt: float, dt: float) -> None:
