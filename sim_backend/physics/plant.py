@@ -50,7 +50,7 @@ DRIVEN_PUSH_NOISE_SIGMAS = 10.0
 # Minimum sub-steps per half period π√(m/κ) of the finger on the surface during an impact phase.
 IMPACT_STEPS = 400
 
-# Motor-noise periods drawn from the generator at once (Plant._normals).
+# Motor-noise periods drawn from the generator at once (Plant._refill_noise).
 NOISE_BLOCK = 1024
 
 _KEEP = object()
@@ -102,9 +102,13 @@ class Plant:
             raise ValueError("impact_blend_s > 0, impact_steps >= 1, threshold >= 0")
         self._config = config
         self._rng = rng
-        self._noise_buf: list[float] = []  # motor-noise normals drawn ahead (see _normals)
+        self._noise_buf: list[float] = []  # motor-noise normals drawn ahead (see _refill_noise)
         self._noise_at = 0
         self._bilateral = bool(bilateral)
+        # The exact Kelvin–Voigt period (_linear_contact) is for the unilateral law; the bilateral
+        # one (the paper's simulation, also pulling) keeps the sub-steps, and so does a plant
+        # without a stiction band (v∥ = 0 would then count as sliding, which the proof excludes).
+        self._linear_ok = not self._bilateral and config.stiction_velocity_m_per_s > 0
         self._mn = float(config.mass_normal_kg)
         self._mt = float(config.mass_tangential_kg)
         self._b = float(config.viscous_drag_ns_per_m)
@@ -278,15 +282,23 @@ class Plant:
         """Advance one control period ``dt`` (s) under the held commands ``u`` (N, finger frame)."""
         if not dt > 0.0:
             raise ValueError("dt > 0")
-        if self._noise > 0.0:
-            w0, w1 = self._normals()
-            fdn = u_normal + self._noise * w0
-            fdt = u_tangential + self._noise * w1
+        noise = self._noise
+        if noise > 0.0:
+            # This period's two motor-noise normals, inline (a method call cost as much as the
+            # exact contact period's arithmetic): see _refill_noise.
+            i = self._noise_at
+            buf = self._noise_buf
+            if i >= len(buf):
+                buf = self._refill_noise()
+                i = 0
+            self._noise_at = i + 2
+            fdn = u_normal + noise * buf[i]
+            fdt = u_tangential + noise * buf[i + 1]
         else:
             fdn = float(u_normal)
             fdt = float(u_tangential)
         if self._contact:
-            if not self._impact and not self._bilateral and self._linear_contact(fdn, fdt, dt):
+            if self._linear_ok and not self._impact and self._linear_contact(fdn, fdt, dt):
                 self._t += dt
                 return
         elif self._free_flight(fdn, fdt, dt):
@@ -298,18 +310,13 @@ class Plant:
             self._step_unilateral(fdn, fdt, dt)
         self._t += dt
 
-    def _normals(self) -> tuple[float, float]:
-        """This period's two motor-noise normals. Drawn from ``rng`` in blocks: numpy's Generator
-        gives the same sequence for one draw of 2·k values as for k draws of 2 (its normals keep
-        no state between calls), and one call costs about as much as the two floats' arithmetic
-        for a whole period."""
-        i = self._noise_at
-        buf = self._noise_buf
-        if i >= len(buf):
-            buf = self._noise_buf = self._rng.standard_normal(2 * NOISE_BLOCK).tolist()
-            i = 0
-        self._noise_at = i + 2
-        return buf[i], buf[i + 1]
+    def _refill_noise(self) -> list[float]:
+        """The next ``NOISE_BLOCK`` periods of motor-noise normals (two per period). Drawn from
+        ``rng`` in blocks: numpy's Generator gives the same sequence for one draw of 2·k values as
+        for k draws of 2 (its normals keep no state between calls), and one call costs about as
+        much as the two floats' arithmetic for a whole period."""
+        self._noise_buf = self._rng.standard_normal(2 * NOISE_BLOCK).tolist()
+        return self._noise_buf
 
     def _free_coeffs(self, dt: float) -> tuple[float, float, float, float]:
         """Closed-form free flight of ``m ẍ = F − b ẋ`` over ``dt``, for both masses.
@@ -414,7 +421,7 @@ class Plant:
         mu, v_stick = self._mu, self._v_stick
         vt = self._vt
         fc_lo = mu * fn_lo
-        if vt == 0.0 and v_stick > 0.0 and -fc_lo <= fdt <= fc_lo and fc_lo > 0.0:
+        if vt == 0.0 and -fc_lo <= fdt <= fc_lo and fc_lo > 0.0:
             ft = fdt  # stuck throughout: the force that holds the finger; v∥ stays 0
         else:
             if mu == 0.0:
@@ -439,7 +446,9 @@ class Plant:
         self._xn = self._x0 + delta_end
         self._vn = vn_end
         self._fn = fn_end
-        self._ft = _report_friction(ft, vt, mu * fn_end, v_stick)
+        # What _report_friction gives for this end state, without the call: the bounds above keep
+        # |v∥| ≥ v_stick when sliding (kinetic μ f⊥) and |u∥| ≤ μ f⊥ when stuck (the holding force).
+        self._ft = ft
         return True
 
     def _step_unilateral(self, fdn: float, fdt: float, dt: float) -> None:
