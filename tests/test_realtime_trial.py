@@ -27,7 +27,13 @@ from realtime.trial import Trial, TrialResult
 from sim_backend import Emulator
 from sim_backend.physics import SurfaceParams
 
-NEAR = {"plant": {"surface_distance_m": 0.008}}
+# The emulator runs in its own thread on python-can's virtual bus, so both heartbeat watches are
+# on the wall clock: on a loaded machine a starved heartbeat thread tripped the 100 ms timeouts
+# (EMCY 0x8130, "heartbeat lost") in trials that test estimation, not heartbeats. The reaction at
+# the configured timeout is tested in lockstep (tests/test_faults.py); here, as in the vcan
+# config, 2 s.
+_HEARTBEAT = {"heartbeat_timeout_s": 2.0, "master_heartbeat_timeout_ms": 2000}
+NEAR = {"plant": {"surface_distance_m": 0.008}, "drives": _HEARTBEAT}
 SHORT = {**NEAR, "actions": {"indentation": {"duration_s": 4.0}, "sliding": {"duration_s": 1.5}}}
 
 
