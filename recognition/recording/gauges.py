@@ -12,14 +12,15 @@ The rules are those of the master (``hman_driver.robot.HMan.sync/read`` with
 after the SYNC), which forgets any first half and the cycle's sample; a received opcode-0 frame of
 its length is the first half, an opcode-1 frame of its length completes the sample; the cycle's
 wrench is the last sample it completed (NaN if none). The calibration is rebuilt with
-:class:`hman_driver.codecs.netft.Calibration` from the rows the board sent, so the arithmetic is
-the driver's own.
+:class:`hman_driver.codecs.netft.Calibration` from the rows the board sent, and its
+``C · (sg − bias)`` is evaluated in the order ``Calibration.wrench`` uses (vectorised over the
+cycles, one IEEE operation at a time), so the doubles are the driver's; the writer checks that
+bit for bit on every batch before it leaves a column out.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -32,14 +33,12 @@ from hman_driver.codecs.netft import (
     REPLY_LENGTH,
     Calibration,
     can_id,
-    decode_gauges,
 )
 
 #: The loop-record columns this module recomputes, in the order of ``Calibration.wrench``.
 COLUMNS: tuple[str, ...] = ("fx", "fy", "fz", "tx", "ty", "tz")
 #: ``hman.trial`` metadata key holding what the recomputation needs (one JSON object).
 METADATA_KEY = "force_sensor_wrench"
-_NAN_ROW = (math.nan,) * 6
 
 
 @dataclass(frozen=True)
@@ -105,28 +104,21 @@ class GaugeWrench:
     ) -> np.ndarray:
         """The ``n × 6`` wrench of cycles ``first_cycle …`` from their frames, each
         ``(cycle, CAN id, received?, data)`` in bus order (NaN: no sample that cycle)."""
-        first_id, second_id = self.first_id, self.second_id
-        len_a, len_b = REPLY_LENGTH[OP_READ_GAUGES], REPLY_LENGTH[OP_GAUGES_B]
-        cal, bias = self.calibration, self.bias
-        out = [_NAN_ROW] * n
-        first: bytes | None = None
-        for cyc, cid, rx, data in frames:
-            if cid == first_id:
-                if not rx:  # the cycle's request: HMan.sync forgets the half and the sample
-                    first = None
-                    i = cyc - first_cycle
-                    if 0 <= i < n:
-                        out[i] = _NAN_ROW
-                elif len(data) == len_a:
-                    first = data
-            elif cid == second_id and rx and len(data) == len_b and first is not None:
-                _, sg = decode_gauges(first, data)
-                first = None
-                i = cyc - first_cycle
-                if 0 <= i < n:
-                    w = cal.wrench(sg, bias)
-                    out[i] = (w.fx, w.fy, w.fz, w.tx, w.ty, w.tz)
-        return np.array(out, dtype=float).reshape(n, 6)
+        k = len(frames)
+        data = np.zeros((k, 8), dtype=np.uint8)
+        for j, (_, _, _, d) in enumerate(frames):
+            d = bytes(d[:8])
+            data[j, : len(d)] = np.frombuffer(d, dtype=np.uint8)
+        return wrench_of_frames(
+            self,
+            first_cycle,
+            n,
+            np.fromiter((f[0] for f in frames), dtype=np.int64, count=k),
+            np.fromiter((f[1] for f in frames), dtype=np.int64, count=k),
+            np.fromiter((bool(f[2]) for f in frames), dtype=bool, count=k),
+            np.fromiter((len(f[3]) for f in frames), dtype=np.int64, count=k),
+            data,
+        )
 
 
 def wrench_of_frames(
@@ -139,16 +131,65 @@ def wrench_of_frames(
     dlc: np.ndarray,
     data: np.ndarray,
 ) -> np.ndarray:
-    """:meth:`GaugeWrench.cycles` of frames given as arrays (``data`` k × 8), in bus order: only
-    the sensor's request and gauge frames become Python objects."""
-    sel = np.flatnonzero((ids == gauge.first_id) | (ids == gauge.second_id))
-    frames = [
-        (c, i, bool(r), data[k, : min(d, 8)].tobytes())
-        for k, c, i, r, d in zip(
-            sel.tolist(), cycle[sel].tolist(), ids[sel].tolist(), rx[sel].tolist(), dlc[sel].tolist(), strict=True
-        )
-    ]
-    return gauge.cycles(first_cycle, n, frames)
+    """:meth:`GaugeWrench.cycles` of frames given as arrays (``data`` k × 8, zero past each
+    dlc), in bus order: the writer's check and the reader's recomputation (one implementation).
+
+    Vectorised (the writer runs it on every batch, in the loop's process for the campaign) but
+    the master's rules and arithmetic exactly: among the frames that matter (the request: sent on
+    the first id; a first half: received there with its length; a second half: received on the
+    second id with its length) a second half completes a sample iff the frame that matters just
+    before it is a first half (a request or a completion forgets the half; other frames change
+    nothing); a cycle's wrench is its last request (NaN) or completion, whichever came later.
+    ``C · (sg − bias)`` is summed left to right as :meth:`Calibration.wrench` does, one IEEE
+    operation at a time (separate numpy multiplies and adds: no fused or reordered sums), so the
+    doubles are bit for bit the driver's."""
+    out = np.full((n, 6), np.nan)
+    k = len(ids)
+    if k == 0 or n == 0:
+        return out
+    ids = np.asarray(ids)
+    rx = np.asarray(rx).astype(bool)
+    length = np.minimum(np.asarray(dlc), 8)
+    first, second = ids == gauge.first_id, ids == gauge.second_id
+    request = first & ~rx
+    half_a = first & rx & (length == REPLY_LENGTH[OP_READ_GAUGES])
+    half_b = second & rx & (length == REPLY_LENGTH[OP_GAUGES_B])
+    rel = np.flatnonzero(request | half_a | half_b)
+    if rel.size == 0:
+        return out
+    done = np.zeros(rel.size, dtype=bool)
+    done[1:] = half_b[rel[1:]] & half_a[rel[:-1]]
+    b_at = rel[done]  # the completing second halves
+    a_at = rel[np.flatnonzero(done) - 1]  # and their first halves
+    # what each cycle ends with: its requests (NaN) and completions, in bus order
+    events = np.flatnonzero(request[rel] | done)
+    ev_frame = rel[events]
+    ev_row = np.asarray(cycle)[ev_frame].astype(np.int64) - first_cycle
+    inside = (ev_row >= 0) & (ev_row < n)
+    ev_row, ev_frame = ev_row[inside], ev_frame[inside]
+    if ev_row.size == 0:
+        return out
+    rows_rev, last_rev = np.unique(ev_row[::-1], return_index=True)
+    last = ev_frame[::-1][last_rev]  # the frame that settles each cycle
+    completed = half_b[last]  # (an event on the second id is a completion)
+    if not completed.any():
+        return out
+    b_idx = last[completed]
+    a_idx = a_at[np.searchsorted(b_at, b_idx)]
+    raw = np.asarray(data, dtype=np.uint8)
+    ga = np.ascontiguousarray(raw[a_idx, :8]).view(">i2")  # status, sg0, sg2, sg4
+    gb = np.ascontiguousarray(raw[b_idx, :6]).view(">i2")  # sg1, sg3, sg5
+    sg = (ga[:, 1], gb[:, 0], ga[:, 2], gb[:, 1], ga[:, 3], gb[:, 2])
+    bias = gauge.bias.tolist()
+    d = [sg[j].astype(float) - bias[j] for j in range(6)]
+    w = np.empty((b_idx.size, 6))
+    for r, coeffs in enumerate(gauge.calibration.si.tolist()):
+        acc = coeffs[0] * d[0]
+        for j in range(1, 6):
+            acc = acc + coeffs[j] * d[j]
+        w[:, r] = acc
+    out[rows_rev[completed]] = w
+    return out
 
 
 def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
