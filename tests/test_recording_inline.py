@@ -18,7 +18,7 @@ from realtime.trial import Trial
 from realtime.trial_meta import config_attachments, trial_metadata
 from recognition.recording import Recorder, load
 from recognition.recording.inline import InProcessWriter
-from recognition.recording.process import Decoder
+from recognition.recording.writer import RecordingWriter
 
 ACTIONS = ["tap"]
 
@@ -64,21 +64,26 @@ def test_in_process_recording_equals_the_loop_records(tmp_path: Path) -> None:
 
 
 def test_a_writer_failure_is_counted_not_raised(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    real = Decoder.parse
+    real = RecordingWriter.write_ready
     calls = {"n": 0}
 
-    def failing(self: Decoder, buf: bytearray) -> int:
+    def failing(self: RecordingWriter, *args: object, **kwargs: object) -> None:
         calls["n"] += 1
-        if calls["n"] == 50:
+        if calls["n"] == 20:  # (batches and flushes): before the writer took the cycles
             raise RuntimeError("disk on fire")
-        return real(self, buf)
+        real(self, *args, **kwargs)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(Decoder, "parse", failing)
+    monkeypatch.setattr(RecordingWriter, "write_ready", failing)
     result, report = _trial(tmp_path / "failing.mcap")
     assert result.completed  # the trial ran to its end
     assert "disk on fire" in report.error and report.dropped > 0 and not report.complete
     rec = load(tmp_path / "failing.mcap")  # still a finished, indexed file with what came before
     assert 0 < len(rec) < len(result.series)
+    assert rec.status is not None and "RECORDER FELL BEHIND" in rec.status["reason"]
+    # every cycle handed over is accounted for: written, or dropped after the failure
+    counts = rec.status["recorder"]
+    assert counts["cycles_sent"] == len(result.series)
+    assert counts["cycles_sent"] == counts["cycles_dropped"] + len(rec) and counts["cycles_missing"] == 0
 
 
 def test_in_process_needs_back_pressure() -> None:

@@ -169,8 +169,12 @@ def wrench_of_frames(
     ev_row, ev_frame = ev_row[inside], ev_frame[inside]
     if ev_row.size == 0:
         return out
-    rows_rev, last_rev = np.unique(ev_row[::-1], return_index=True)
-    last = ev_frame[::-1][last_rev]  # the frame that settles each cycle
+    if ev_row.size == 1 or bool((ev_row[1:] >= ev_row[:-1]).all()):  # bus order is cycle order
+        settles = np.flatnonzero(np.append(ev_row[1:] != ev_row[:-1], True))
+        rows, last = ev_row[settles], ev_frame[settles]
+    else:
+        rows, last_rev = np.unique(ev_row[::-1], return_index=True)
+        last = ev_frame[::-1][last_rev]  # the frame that settles each cycle
     completed = half_b[last]  # (an event on the second id is a completion)
     if not completed.any():
         return out
@@ -179,16 +183,14 @@ def wrench_of_frames(
     raw = np.asarray(data, dtype=np.uint8)
     ga = np.ascontiguousarray(raw[a_idx, :8]).view(">i2")  # status, sg0, sg2, sg4
     gb = np.ascontiguousarray(raw[b_idx, :6]).view(">i2")  # sg1, sg3, sg5
-    sg = (ga[:, 1], gb[:, 0], ga[:, 2], gb[:, 1], ga[:, 3], gb[:, 2])
-    bias = gauge.bias.tolist()
-    d = [sg[j].astype(float) - bias[j] for j in range(6)]
-    w = np.empty((b_idx.size, 6))
-    for r, coeffs in enumerate(gauge.calibration.si.tolist()):
-        acc = coeffs[0] * d[0]
-        for j in range(1, 6):
-            acc = acc + coeffs[j] * d[j]
-        w[:, r] = acc
-    out[rows_rev[completed]] = w
+    sg = np.empty((b_idx.size, 6))
+    sg[:, 0::2], sg[:, 1::2] = ga[:, 1:], gb
+    d = sg - gauge.bias  # (int16 → double exactly, then the subtraction, as in Python)
+    cal = gauge.calibration.si
+    w = d[:, 0:1] * cal[:, 0]  # w[:, r] = c_r0·d0 + c_r1·d1 + … summed left to right
+    for j in range(1, 6):
+        w = w + d[:, j : j + 1] * cal[:, j]
+    out[rows[completed]] = w
     return out
 
 

@@ -102,7 +102,7 @@ class HandoffBuffer:
         self._b_events += 1
 
     def event(self, source: int, t: float, action: str, what: str) -> None:
-        text = (str(action) + "\0" + str(what)).encode("utf-8", "replace")[: wire.EVENT_TEXT_MAX]
+        text = wire.event_text(action, what)
         size = wire.EVENT.size + len(text)
         if self._off + size > self._limit:
             self.send()

@@ -11,7 +11,6 @@ recording must outlive the loop long enough to be closed. It ends when the loop 
 from __future__ import annotations
 
 import argparse
-import base64
 import contextlib
 import json
 import os
@@ -19,11 +18,12 @@ import signal
 import sys
 import time
 import traceback
+from collections.abc import Mapping
 from typing import Any
 
 from . import wire
 from .recover import compact
-from .writer import RecordingWriter
+from .writer import RecordingWriter, live_compression
 
 POLL_S = 0.005  # idle wait between pipe reads: batches reads, keeps wake-ups off the loop's path
 READ_MAX = 1 << 20
@@ -120,9 +120,7 @@ class Decoder:
                 end = pos + event.size + length
                 if end > n:
                     break
-                action, _, what = (
-                    bytes(buf[pos + event.size : end]).decode("utf-8", "replace").partition("\0")
-                )
+                action, what = wire.event_fields(bytes(buf[pos + event.size : end]))
                 w.event(src, t, action, what)
                 pos = end
             elif kind == wire.K_CONTROL:
@@ -140,8 +138,7 @@ class Decoder:
 
     def control(self, msg: dict[str, Any]) -> None:
         if msg["op"] == "begin":
-            atts = [(a[0], a[1], base64.b64decode(a[2])) for a in msg["attachments"]]
-            self.w.begin(msg, atts)
+            self.w.begin_record(msg)
             self.cycle_rec = wire.cycle_struct(len(msg["columns"]))
             self.began = True
         elif msg["op"] == "end":
@@ -188,7 +185,9 @@ def recorder_main(data_fd: int, status_fd: int, path: str, options: dict[str, An
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     pinned = pin_away(options.get("avoid_cpu")) + ", " + raise_priority(int(options.get("rt_priority", 0)))
     try:
-        writer = RecordingWriter(path, chunk_size=int(options.get("chunk_size", 8 << 20)))
+        writer = RecordingWriter(
+            path, chunk_size=int(options.get("chunk_size", 8 << 20)), compression=live_compression(options)
+        )
     except OSError as exc:
         _send_status(status_fd, {"ready": False, "error": f"cannot create {path}: {exc.strerror or exc}"})
         return
@@ -200,22 +199,29 @@ def recorder_main(data_fd: int, status_fd: int, path: str, options: dict[str, An
     except Exception as exc:  # a bug here must still leave a finished file behind
         error = f"{type(exc).__name__}: {exc}"
         traceback.print_exc()
-    report = finish_file(dec, path, options, error)
+    report = finish_file(dec.w, dec.began, dec.end, path, options, error)
     with contextlib.suppress(OSError):  # the loop's process may be gone; the file is finished anyway
         _send_status(status_fd, report)
 
 
-def finish_file(dec: Decoder, path: str, options: dict[str, Any], error: str = "") -> dict[str, Any]:
-    """Close the recording ``dec`` wrote (status, summary, compaction): the report for the loop."""
-    writer = dec.w
+def finish_file(
+    writer: RecordingWriter,
+    began: bool,
+    end: dict[str, Any] | None,
+    path: str,
+    options: Mapping[str, Any],
+    error: str = "",
+) -> dict[str, Any]:
+    """Close the recording ``writer`` wrote (status, summary, compaction), ``end`` the loop's END
+    record (None: it never came): the report for the loop."""
     report: dict[str, Any] = {"error": error, "path": path}
     try:
-        if dec.began:
-            msg = writer.end(dec.end)
+        if began:
+            msg = writer.end(end)
             report["status"] = msg
             report["counts"] = msg["recorder"]
         writer.close()
-        if dec.began and options.get("compact", True):
+        if began and options.get("compact", True):
             try:  # the finished file with large chunks (smaller); the original on failure
                 compact(path)
             except Exception as exc:  # the small-chunk file is finished and valid: keep it
@@ -223,7 +229,7 @@ def finish_file(dec: Decoder, path: str, options: dict[str, Any], error: str = "
         report["bytes"] = os.path.getsize(path)
     except Exception as exc:  # pragma: no cover - disk full and the like
         report["error"] = (error + "; " if error else "") + f"closing {path}: {type(exc).__name__}: {exc}"
-    report["duration_s"] = writer.duration_s if dec.began else 0.0
+    report["duration_s"] = writer.duration_s if began else 0.0
     return report
 
 

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 from .gauges import METADATA_KEY as GAUGE_METADATA_KEY
 from .gauges import GaugeWrench
 from .handoff import BACKLOG_CYCLES, HANDOFF_CYCLES, HandoffBuffer
-from .inline import DirectHandoff, InProcessWriter
+from .inline import InlineBuffer, InProcessWriter
 from .sinks import RobotSink, TrialSink
 from .spawn import RecorderError, RecorderProcess
 
@@ -184,7 +184,7 @@ class Recorder:
         }
         self._buffer_args = {"blocking": blocking, "backlog_cycles": backlog_cycles, "batch_cycles": batch_cycles}
         self.process: RecorderProcess | InProcessWriter | None = None
-        self.buffer = HandoffBuffer(-1, len(self.columns), **self._buffer_args)  # until start()
+        self.buffer: HandoffBuffer | InlineBuffer = HandoffBuffer(-1, len(self.columns), **self._buffer_args)
         self.robot_sink: RobotSink | None = None
         self.trial_sink = TrialSink(self.buffer, [])
         self.ready: dict[str, Any] = {}
@@ -200,9 +200,9 @@ class Recorder:
     def start(self) -> Recorder:
         """Start the recorder process (returns at once; :meth:`begin` waits for it)."""
         if self.in_process:
-            inline = InProcessWriter(self.path, self.options)
+            inline = InProcessWriter(self.path, self.options, int(self._buffer_args["batch_cycles"]))
             self.process = inline
-            self.buffer = DirectHandoff(inline.feed, len(self.columns), inline.end_record, **self._buffer_args)
+            self.buffer = inline.buffer
         else:
             self.process = RecorderProcess(self.path, self.options, big_pipe=not self.blocking)
             self.buffer = HandoffBuffer(self.process.fd, len(self.columns), **self._buffer_args)

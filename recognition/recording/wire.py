@@ -41,3 +41,14 @@ EVENT_TEXT_MAX = 1024  # longer event texts are cut
 
 def cycle_struct(n_columns: int) -> struct.Struct:
     return struct.Struct(f"<BII{n_columns}d")
+
+
+def event_text(action: object, what: object) -> bytes:
+    """An EVENT record's text: ``action`` NUL ``what`` in UTF-8, cut at ``EVENT_TEXT_MAX`` bytes."""
+    return (str(action) + "\0" + str(what)).encode("utf-8", "replace")[:EVENT_TEXT_MAX]
+
+
+def event_fields(text: bytes) -> tuple[str, str]:
+    """(action, what) of an EVENT record's text (a cut character becomes U+FFFD)."""
+    action, _, what = text.decode("utf-8", "replace").partition("\0")
+    return action, what

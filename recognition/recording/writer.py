@@ -1,23 +1,32 @@
-"""The MCAP side of the recorder process: decoded hand-off records → messages in the file.
+"""The MCAP side of the recorder: the loop's records → messages in the file.
 
-Runs in the recorder process only (never on the loop). It owns the ``mcap`` Writer: zstd
-chunks, finished (flushed to the OS) by the process at least every flush interval, so a killed
-recorder loses at most that much.
+Runs in the recorder process, or in the loop's process for the lockstep campaign (:mod:`.inline`),
+never on a paced loop. It owns the ``mcap`` Writer: zstd chunks, finished (flushed to the OS) at
+least every flush interval, so a killed recorder loses at most that much.
+
+Cycles are collected as the loop's own row tuples (:attr:`RecordingWriter.rows`) with their
+frames (:mod:`.frames`), and everything per cycle that is not a copy — cycle numbers, the
+action/contact events, the wall clocks for the events' log times — is done for many cycles at
+once (:meth:`RecordingWriter._ingest`): before a batch is written and before any other message,
+so the file's messages come in the order the per-cycle processing gave them.
 """
 
 from __future__ import annotations
 
+import base64
 import math
 import time
 from array import array
 from collections.abc import Mapping, Sequence
 from importlib import metadata as importlib_metadata
+from operator import itemgetter
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from .frames import FrameList, PackedFrames
 from .gauges import COLUMNS as GAUGE_COLUMNS
 from .gauges import GaugeWrench, same_bits, wrench_of_frames
 from .schema import (
@@ -42,7 +51,6 @@ from .schema import (
     to_json,
     to_ns,
 )
-from .wire import FL_RX, FRAME, FRAME_DTYPE, K_FRAME
 
 GAUGE_SET = frozenset(GAUGE_COLUMNS)
 
@@ -57,15 +65,38 @@ def _library() -> str:
     return f"hman-stack recorder (format {FORMAT_VERSION}), mcap-python {v}"
 
 
+def live_compression(options: Mapping[str, Any]) -> CompressionType:
+    """How the chunks are compressed while recording (``options``: the recorder's). Not at all
+    when the finished file is compacted (the default, :func:`.recover.compact`), which compresses
+    every message anew into large zstd chunks: compressing the 100 ms chunks too cost the
+    recorder ~12 CPU-µs a cycle (a third of its work in the loop's process) and a decompression
+    at the compaction, for bytes the finished file does not keep. A file the compaction never
+    reached (killed, or compaction failed) is then ~3× larger until ``hman recover`` (which
+    writes zstd chunks) rewrites it. zstd when the file stays as written."""
+    return CompressionType.NONE if options.get("compact", True) else CompressionType.ZSTD
+
+
 class RecordingWriter:
     """One recording file. Call :meth:`begin` once, then :meth:`cycle`/:meth:`frame`/:meth:`event`,
-    then :meth:`end` (or :meth:`end` without a status when the loop vanished) and :meth:`close`."""
+    then :meth:`end` (or :meth:`end` without a status when the loop vanished) and :meth:`close`.
 
-    def __init__(self, path: str | Path, chunk_size: int = 8 << 20) -> None:
+    ``pending``: where frames wait for their batch (:class:`.frames.PackedFrames`, the hand-off's
+    form, by default). In the loop's process (:mod:`.inline`) the loop appends to :attr:`rows`,
+    :attr:`flags`, :attr:`ends` and the :class:`.frames.FrameList` itself, without sequence
+    numbers (``sequenced=False``), and calls :meth:`write_ready`."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        chunk_size: int = 8 << 20,
+        pending: PackedFrames | FrameList | None = None,
+        sequenced: bool = True,
+        compression: CompressionType = CompressionType.ZSTD,
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f: BinaryIO = self.path.open("wb")
-        self._w = Writer(self._f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w = Writer(self._f, chunk_size=chunk_size, compression=compression)
         self._w.start(profile="", library=_library())
         self._w.flush()
         self.channels: dict[str, int] = {}
@@ -78,6 +109,16 @@ class RecordingWriter:
         self.flush_max = 0.0
         self.missing: list[tuple[int, int]] = []  # gaps in the loop's sequence numbers
         self._closed = False
+        self.began = False  # begin() wrote the metadata and channels
+        self.sequenced = sequenced
+        # cycles not yet in a written batch: the loop's rows, their flags, the absolute frame
+        # index after each one's frames, and (for the first n_seen, already ingested) cycle numbers
+        self.pending: PackedFrames | FrameList = pending if pending is not None else PackedFrames()
+        self.rows: list[Sequence[float]] = []
+        self.flags: list[int] = []
+        self.ends: list[int] = []
+        self.cycle_numbers: list[int] = []
+        self.n_seen = 0
 
     # ------------------------------------------------------------------ set-up
     def begin(self, info: Mapping[str, Any], attachments: Sequence[tuple[str, str, bytes]]) -> None:
@@ -99,6 +140,7 @@ class RecordingWriter:
             idx["contact"],
         )
         self.i_fn = idx["f_n"]
+        self._pick = itemgetter(self.i_t, self.i_wall, self.i_act, self.i_contact)
         self.i_gauge = [idx[c] for c in GAUGE_COLUMNS]
         self.gauge = GaugeWrench.from_metadata(info["metadata"])
         self.qd = tuple(float(x) for x in info.get("motor_velocity_matrix", (0.0, 0.0, 0.0, 0.0)))
@@ -123,16 +165,16 @@ class RecordingWriter:
         self.last_wall = 0.0
         self.first_cycle: int | None = None
         self.walls = array("d")
-        self.pending_frames: list[bytes] = []  # of the cycle to come: runs of wire.FRAME records
-        # the batch being collected: consecutive cycles' records, flags, and their frames
-        self.batch_rows: list[Sequence[float]] = []
-        self.batch_flags: list[int] = []
-        self.batch_frames: list[tuple[int, bytes]] = []  # (cycle, a run of its frames)
-        self.batch_first = 0
         self.action: int | None = None
         self.contact = False
         self.contact_streak: tuple[int, float, float, float] | None = None
         self.streak_n = 0
+        self.began = True
+
+    def begin_record(self, msg: Mapping[str, Any]) -> None:
+        """:meth:`begin` from the loop's BEGIN record (attachments base64-encoded)."""
+        atts = [(a[0], a[1], base64.b64decode(a[2])) for a in msg["attachments"]]
+        self.begin(msg, atts)
 
     # ------------------------------------------------------------------ messages
     def _add(self, topic: str, msg: Mapping[str, Any], log_ns: int) -> None:
@@ -151,80 +193,134 @@ class RecordingWriter:
         return self.walls[min(max(i, 0), len(self.walls) - 1)]
 
     def cycle(self, seq: int, flags: int, row: Sequence[float]) -> None:
+        """One cycle record from the hand-off stream (its frames came before it)."""
         if seq != self.seq_next:  # the loop dropped records (it counts them too)
+            self._ingest()
             self.missing.append((self.seq_next, seq - 1))
             self._event_now(
                 "recorder", "hand-off", f"cycle records {self.seq_next}..{seq - 1} missing (dropped)"
             )
         self.seq_next = seq + 1
-        t, wall = row[self.i_t], row[self.i_wall]
-        lag = time.time() - wall  # how far behind the loop the recorder runs
+        lag = time.time() - row[self.i_wall]  # how far behind the loop the recorder runs
         if lag > self.lag_max:
             self.lag_max = lag
-        cyc = round(t / self.period)
+        self.rows.append(row)
+        self.flags.append(flags)
+        self.ends.append(self.pending.base + len(self.pending))
+        if len(self.rows) >= BATCH_CYCLES:
+            self.write_ready()
+
+    def _ingest(self) -> None:
+        """The per-cycle bookkeeping of the rows received since the last call, in order: cycle
+        numbers, wall clocks, the derived action/contact events. Vectorised; row by row only
+        where the action or the contact changes (or a contact change is being debounced)."""
+        rows, i0 = self.rows, self.n_seen
+        m = len(rows) - i0
+        if m <= 0:
+            return
+        new = rows[i0:] if i0 else rows
+        cols = np.array(list(map(self._pick, new)), dtype=float).reshape(m, 4)
+        t, wall, act = cols[:, 0], cols[:, 1], cols[:, 2]
+        cyc = np.rint(t / self.period).astype(np.int64)  # round(): half to even, as Python's
+        ai = np.where(act == act, act, -1.0).astype(np.int64)  # int() truncates, as astype
+        contact = cols[:, 3] != 0.0  # bool(x): NaN is true, as NaN != 0
+        cl, tl, wl = cyc.tolist(), t.tolist(), wall.tolist()
         if self.first_cycle is None:
-            self.first_cycle = cyc
-        if self.batch_rows and cyc != self.batch_first + len(self.batch_rows):
-            self.write_batch()  # a batch holds consecutive cycles only
-        if not self.batch_rows:
-            self.batch_first = cyc
-        self.batch_rows.append(row)
-        self.batch_flags.append(flags)
-        if self.pending_frames:
-            self.batch_frames.extend((cyc, f) for f in self.pending_frames)
-            self.pending_frames = []
-        self.walls.append(wall)
-        self.last_cycle, self.last_t, self.last_wall = cyc, t, wall
-        self.cycles += 1
-        ai = int(row[self.i_act]) if row[self.i_act] == row[self.i_act] else -1
-        self._derived_events(row, ai, cyc, t, wall)
-        if len(self.batch_rows) >= BATCH_CYCLES:
-            self.write_batch()
+            self.first_cycle = cl[0]
+        self.cycle_numbers.extend(cl)
+        self.walls.frombytes(np.ascontiguousarray(wall).tobytes())
+        self.cycles += m
+        if not self.sequenced:
+            self.seq_next += m
+        if self.streak_n == 0 and self.action is not None and bool(
+            (ai == self.action).all() and (contact == self.contact).all()
+        ):
+            self._prev_t, self._prev_cycle, self._prev_wall = tl[-1], cl[-1], wl[-1]
+        else:
+            for row, a, c, tt, w in zip(new, ai.tolist(), cl, tl, wl, strict=True):
+                self._derived_events(row, a, c, tt, w)
+        self.last_cycle, self.last_t, self.last_wall = cl[-1], tl[-1], wl[-1]
+        self.n_seen = len(rows)
+
+    def write_ready(self, everything: bool = False, tail: bool = False) -> None:
+        """Write the collected cycles as batches of consecutive cycles, ``BATCH_CYCLES`` at
+        most: the full ones, or (``everything``) all; ``tail``: the frames held after the last
+        cycle too (they belong to the cycle after it)."""
+        self._ingest()
+        while self.rows:
+            n = min(len(self.rows), BATCH_CYCLES)
+            c = np.asarray(self.cycle_numbers[:n], dtype=np.int64)
+            brk = np.flatnonzero(np.diff(c) != 1)
+            k = int(brk[0]) + 1 if brk.size else n
+            if k == n and n < BATCH_CYCLES and not everything:
+                return
+            self._write_rows(k, tail and k == len(self.rows))
+        if tail and len(self.pending):
+            self._write_rows(0, True)
 
     def write_batch(self) -> None:
-        """The collected cycles (and their frames) as one message per per-cycle topic and one of
-        CAN frames; log time = the first cycle's wall clock."""
-        if not self.batch_rows and not self.batch_frames:
-            return
-        frames = self._batch_frame_columns()
-        if self.batch_rows:
-            rows = np.asarray(self.batch_rows, dtype=float)
+        """Everything collected so far (a batch holds consecutive cycles only)."""
+        self.write_ready(everything=True)
+
+    def _write_rows(self, k: int, tail: bool) -> None:
+        """The first ``k`` collected cycles (and their frames; ``tail``: every frame held) as one
+        message per per-cycle topic and one of CAN frames; log time = the first cycle's wall clock."""
+        base = self.pending.base
+        ends = self.ends[:k]
+        n_frames = len(self.pending) if tail else (ends[-1] - base if k else 0)
+        cycles = np.asarray(self.cycle_numbers[:k], dtype=np.uint32)
+        per_row = np.diff(np.asarray([base, *ends], dtype=np.int64))
+        frame_cycle = np.repeat(cycles, per_row)
+        if n_frames > frame_cycle.size:  # after the last cycle: the cycle after it
+            after = (self.last_cycle + 1) if self.last_cycle is not None else 0
+            frame_cycle = np.concatenate([frame_cycle, np.full(n_frames - frame_cycle.size, after, np.uint32)])
+        frames = (frame_cycle, *self.pending.take(n_frames))
+        self.frames += n_frames
+        if k:
+            rows = np.asarray(self.rows[:k], dtype=float)
+            first = int(cycles[0])
             log_ns = to_ns(float(rows[0, self.i_wall]))
-            omit = self._gauge_omit(rows, frames)
-            for topic, data in self.encoder.encode(rows, self.batch_first, self._derived(rows), omit):
+            omit = self._gauge_omit(rows, first, frames)
+            derived = self._derived(rows, self.flags[:k])
+            for topic, data in self.encoder.encode(rows, first, derived, omit):
                 self._add_bytes(topic, data, log_ns)
+            del self.rows[:k], self.flags[:k], self.ends[:k], self.cycle_numbers[:k]
+            self.n_seen -= k
         else:  # frames after the last cycle only
             log_ns = to_ns(float(frames[1][0]))
-        if frames[0].size:
+        if n_frames:
             self._add_bytes(CAN_FRAME.topic, can_frames_arrays(*frames), log_ns)
-        self.batch_rows, self.batch_flags, self.batch_frames = [], [], []
 
-    def _batch_frame_columns(self) -> tuple[np.ndarray, ...]:
-        """The batch's frames as (cycle, time, id, rx, dlc, data n × 8) columns, in bus order."""
-        f = np.frombuffer(b"".join([r for _, r in self.batch_frames]), FRAME_DTYPE)
-        cycle = np.repeat(
-            np.array([c for c, _ in self.batch_frames], dtype=np.uint32),
-            [len(r) // FRAME_DTYPE.itemsize for _, r in self.batch_frames],
-        )
-        return cycle, f["time"], f["id"].astype(np.uint16), f["flags"] & FL_RX, f["dlc"], f["data"]
+    def drop_pending(self) -> tuple[int, int]:
+        """Forget what was collected and not written (after a writer failure): (cycles not yet
+        ingested, frames) dropped; ingested cycles were counted as received."""
+        cycles = len(self.rows) - self.n_seen
+        frames = len(self.pending)
+        self.rows.clear()
+        self.flags.clear()
+        self.ends.clear()
+        self.cycle_numbers.clear()
+        self.n_seen = 0
+        self.pending.clear()
+        return cycles, frames
 
-    def _gauge_omit(self, rows: np.ndarray, frames: tuple[np.ndarray, ...]) -> frozenset[str]:
+    def _gauge_omit(self, rows: np.ndarray, first: int, frames: tuple[np.ndarray, ...]) -> frozenset[str]:
         """The sensor-frame wrench columns when the batch's gauge frames give them back bit for
         bit (the reader recomputes them: ~12 % of the file), else nothing."""
         if self.gauge is not None:
             cycle, _, ids, rx, dlc, data = frames
-            w = wrench_of_frames(self.gauge, self.batch_first, len(rows), cycle, ids, rx, dlc, data)
+            w = wrench_of_frames(self.gauge, first, len(rows), cycle, ids, rx, dlc, data)
             if same_bits(w, rows[:, self.i_gauge]):
                 self.wrench_from_gauges += 1
                 return GAUGE_SET
         self.wrench_written += 1
         return frozenset()
 
-    def _derived(self, rows: np.ndarray) -> dict[str, Any]:
+    def _derived(self, rows: np.ndarray, flags_of_rows: Sequence[int]) -> dict[str, Any]:
         """The fields the recorder derives, for a batch (the same double arithmetic as the loop)."""
         m = self.qd
         vn, vt = rows[:, self.i_vn], rows[:, self.i_vt]
-        flags = np.asarray(self.batch_flags, dtype=np.int64)
+        flags = np.asarray(flags_of_rows, dtype=np.int64)
         overrun = rows[:, self.i_lat] + rows[:, self.i_comp] > self.period
         overruns = self.overruns + np.cumsum(overrun)
         self.overruns = int(overruns[-1])
@@ -277,25 +373,27 @@ class RecordingWriter:
 
     def frame(self, frame_time: float, can_id: int, flags: int, data: bytes) -> None:
         """A frame of the cycle whose record comes next (they are written with it)."""
-        self.frames_run(FRAME.pack(K_FRAME, frame_time, can_id, len(data), flags, data))
+        self.pending.add(frame_time, can_id, data, bool(flags & 1))
 
     def frames_run(self, run: bytes) -> None:
         """Consecutive ``wire.FRAME`` records (as the hand-off carries them) of the cycle whose
         record comes next."""
-        self.pending_frames.append(run)
-        self.frames += len(run) // FRAME.size
+        assert isinstance(self.pending, PackedFrames)
+        self.pending.add_run(run)
 
     def _event(self, t: float, cyc: int, wall: float, source: str, action: str, what: str) -> None:
         self._add(EVENTS.topic, event_message(t, cyc, source, action, what), to_ns(wall))
         self.events += 1
 
     def _event_now(self, source: str, action: str, what: str) -> None:
+        self._ingest()
         t = self.last_t
         self._event(t, self.last_cycle or 0, self.last_wall, source, action, what)
 
     def restitution(self, result: Mapping[str, Any], counted: bool = True) -> None:
         """A tap's estimate (``dataclasses.asdict(RestitutionResult)`` + ``ok``, ``tap``), written
         when the loop measured it."""
+        self._ingest()
         if counted:
             self.events_from_loop += 1
         ct = result.get("contact_time")
@@ -305,6 +403,7 @@ class RecordingWriter:
 
     def context(self, surface_x: float, kappa_probe: float) -> None:
         """The trial context changed during the current cycle (NaN = not set)."""
+        self._ingest()
         self.events_from_loop += 1
         msg = context_message(self.last_t, self.last_cycle or 0, surface_x, kappa_probe)
         self._add(CONTEXT.topic, msg, to_ns(self.last_wall))
@@ -312,6 +411,7 @@ class RecordingWriter:
     def event(self, source: int, t: float, action: str, what: str) -> None:
         """An event from the loop: a trial event at robot time ``t``, or a driver event (EMCY,
         error frame) that the loop noticed in the current cycle."""
+        self._ingest()
         self.events_from_loop += 1
         if source == 1:
             self._event_now("driver", action, what)
@@ -324,11 +424,8 @@ class RecordingWriter:
     def end(self, end: Mapping[str, Any] | None) -> dict[str, Any]:
         """The closing records: frames after the last cycle, the restitution result, the status.
         ``end`` is the loop's END record, or None when the loop vanished without one."""
-        next_cycle = (self.last_cycle + 1) if self.last_cycle is not None else 0
         # zero torque etc. after the last cycle: with the last batch, as the cycle after it
-        self.batch_frames.extend((next_cycle, f) for f in self.pending_frames)
-        self.pending_frames.clear()
-        self.write_batch()
+        self.write_ready(everything=True, tail=True)
         if end is None:
             status, reason = (
                 "aborted",
@@ -375,7 +472,7 @@ class RecordingWriter:
         """What the loop handed over (``sent``) against what arrived here."""
         out: dict[str, Any] = {
             "cycles_received": self.cycles,
-            "frames_received": self.frames,
+            "frames_received": self.frames + len(self.pending),
             "events_received": self.events_from_loop,
             "messages_written": self.messages,
         }
