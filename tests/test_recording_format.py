@@ -269,3 +269,49 @@ def test_the_hand_off_buffer_holds_a_batch_of_cycles_with_their_frames() -> None
     cyc = wire.cycle_struct(len(COLUMNS))
     need = BATCH_CYCLES * (cyc.size + 12 * wire.FRAME.size) + wire.EVENT.size + wire.EVENT_TEXT_MAX
     assert need <= wire.BUFFER_SIZE
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_batch_encoder_gives_the_reference_encoders_bytes(seed: int) -> None:
+    """encode() fills a layout the field-by-field CDR encoder made (the one the layout test above
+    checks by hand); both must give the same bytes for any batch: lengths 1 … 100, the gauge
+    columns left out or not, names of every length (each string's padding differs)."""
+    rng = random.Random(100 + seed)
+    enc = CycleBatchEncoder(COLUMNS)
+    for n in (1, rng.randrange(2, 100), 100):
+        rows = np.array([random_row(rng) for _ in range(n)])
+        rows[rng.randrange(n), COLUMNS.index("x_n")] = -0.0
+        extra = derived(n)
+        extra["action_name"] = [rng.choice(["", "a", "ab", "abc", "tap", "sliding", "ü"]) for _ in range(n)]
+        for omit in (frozenset(), frozenset(("fx", "fy", "fz", "tx", "ty", "tz"))):
+            first = rng.randrange(0, 1 << 31)
+            assert enc.encode(rows, first, extra, omit) == enc.encode(rows, first, extra, omit, reference=True)
+
+
+def test_both_frame_stores_give_the_same_columns() -> None:
+    """The in-process store (the frame hook's tuples) and the hand-off's packed wire.FRAME records
+    turn the same frames into the same columns: data zero past each length, 8 bytes of a CAN FD
+    payload, the id cut to the CDR field's 16 bits, counted by an absolute index."""
+    from recognition.recording.frames import FrameList, PackedFrames
+
+    frames = [
+        (1.0, 0x080, b"", False),  # SYNC
+        (1.25, 0x680, bytes.fromhex("0000 0064 012c 01f4"), True),
+        (1.5, 0x681, bytes.fromhex("ff38 fe70 fda8"), True),
+        (1.75, 0x201, b"\x01\x02\x03", False),
+        (2.0, 0x18FF1234, bytes(range(12)), True),  # extended id, FD length
+    ]
+    packed, listed = PackedFrames(), FrameList()
+    for f in frames:
+        packed.add(*f)
+        listed.hook(*f)
+    assert len(packed) == len(listed) == 5
+    a, b = packed.take(4), listed.take(4)
+    for x, y in zip(a, b, strict=True):
+        assert x.dtype == y.dtype and x.tolist() == y.tolist()
+    assert b[4][3].tolist() == [1, 2, 3, 0, 0, 0, 0, 0] and b[3].tolist() == [0, 8, 6, 3]
+    assert packed.base == listed.base == 4 and len(listed) == 1
+    a, b = packed.take(1), listed.take(1)
+    assert b[1].tolist() == [0x1234] and b[3].tolist() == [12] and b[4][0].tolist() == list(range(8))
+    for x, y in zip(a, b, strict=True):
+        assert x.tolist() == y.tolist()

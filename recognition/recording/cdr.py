@@ -85,10 +85,23 @@ class Encoder:
     def strings(self, values: Sequence[str]) -> None:
         self._align(4)
         self.buf += _U32.pack(len(values))
+        if not values:
+            return
+        # Each string starts aligned (after the count, or padded after the one before), so a
+        # string is always the same bytes: its length, UTF-8, NUL, padding to 4 (the last one's
+        # padding belongs to nothing and is cut). A batch repeats a few names 100 times.
+        done: dict[str, bytes] = {}
+        parts = []
         for s in values:
-            self._align(4)
-            data = s.encode("utf-8") + b"\0"
-            self.buf += _U32.pack(len(data)) + data
+            p = done.get(s)
+            if p is None:
+                data = s.encode("utf-8") + b"\0"
+                p = done[s] = _U32.pack(len(data)) + data + b"\0" * (-len(data) % 4)
+            parts.append(p)
+        self.buf += b"".join(parts)
+        pad = -(len(values[-1].encode("utf-8")) + 1) % 4
+        if pad:
+            del self.buf[-pad:]
 
     def bytes(self) -> bytes:
         return bytes(self.buf)

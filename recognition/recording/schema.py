@@ -19,6 +19,7 @@ from __future__ import annotations
 import base64
 import dataclasses
 import json
+import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -27,6 +28,7 @@ import numpy as np
 
 from estimation.restitution import RestitutionResult
 
+from .cdr import DTYPES as CDR_DTYPES
 from .cdr import Encoder as CdrEncoder
 from .cdr import Member, decode, msg_definition
 from .gauges import COLUMNS as GAUGE_COLUMNS
@@ -582,9 +584,49 @@ def _typed(kind: Kind, v: np.ndarray) -> np.ndarray:
     return (finite & (v != 0.0)).astype(np.uint8)
 
 
+#: a batch message's layout for ``n`` cycles: its bytes with every sequence zero-filled, where
+#: ``first_cycle`` goes, each sequence's (offset, dtype, kind, column index or derived name), and
+#: the trailing string field, if any: (field, column index or None)
+_Layout = tuple[str, bytes, int, list[tuple[int, np.dtype, Kind, int | str]], tuple[Field, int | None] | None]
+
+
+def _grouped(slots: list[tuple[int, np.dtype, Kind, Any]], n: int) -> list[tuple[int, np.dtype, Any, Any]]:
+    """Runs of float64 sequences of loop columns that follow each other in the message (each
+    after its uint32 length and 4 bytes of padding: 8 n + 8 apart) as one ``columns`` slot."""
+    f8 = CDR_DTYPES["float64"]
+    stride = 8 * n + 8
+    out: list[tuple[int, np.dtype, Any, Any]] = []
+    run: list[tuple[int, int]] = []  # (offset, column)
+
+    def close() -> None:
+        if len(run) > 1:
+            out.append((run[0][0], f8, "columns", (np.array([c for _, c in run]), stride)))
+        elif run:
+            out.append((run[0][0], f8, "number", run[0][1]))
+        run.clear()
+
+    for off, dt, kind, src in slots:
+        if kind == "number" and dt == f8 and isinstance(src, int):
+            if run and off != run[-1][0] + stride:
+                close()
+            run.append((off, src))
+            continue
+        close()
+        out.append((off, dt, kind, src))
+    close()
+    return out
+
+
 class CycleBatchEncoder:
     """Loop records (an ``n × len(columns)`` array) + the recorder's derived fields → one CDR
-    message per per-cycle topic for those ``n`` consecutive cycles."""
+    message per per-cycle topic for those ``n`` consecutive cycles.
+
+    The per-field work of :class:`.cdr.Encoder` (alignment, lengths, copies into a growing
+    buffer) is done once per batch length: it encodes zero-filled columns with that encoder
+    (``encode(…, reference=True)`` is that encoding of real values) and notes where each
+    sequence's data went; a batch is then that template with the values assigned in place (one
+    numpy copy per field, or per run of float64 columns). The layout is the reference encoder's
+    own, so the bytes are the same (tests/test_recording_format.py compares the two)."""
 
     def __init__(self, columns: Sequence[str]) -> None:
         index = {c: i for i, c in enumerate(columns)}
@@ -595,6 +637,7 @@ class CycleBatchEncoder:
         self.plan = [
             (t.topic, [(f, index[f.column] if f.column else None) for f in t.fields]) for t in CYCLE_TOPICS
         ]
+        self._layouts: dict[tuple[int, frozenset[str]], list[_Layout]] = {}
 
     def encode(
         self,
@@ -602,9 +645,68 @@ class CycleBatchEncoder:
         first_cycle: int,
         derived: Mapping[str, Any],
         omit: frozenset[str] = frozenset(),
+        *,
+        reference: bool = False,
     ) -> list[tuple[str, bytes]]:
         """(topic, message) for the batch; ``derived`` holds the derived fields (arrays, or a
-        list of str for a string field) by name; the columns in ``omit`` go as empty sequences."""
+        list of str for a string field) by name; the columns in ``omit`` go as empty sequences.
+        ``reference``: field by field with :class:`.cdr.Encoder` (what the layouts come from)."""
+        if reference:
+            return self._encode_fields(rows, first_cycle, derived, omit)
+        n = len(rows)
+        layouts = self._layouts.get((n, omit))
+        if layouts is None:
+            layouts = self._layouts[(n, omit)] = self._compile(n, omit)
+        out = []
+        for topic, template, at_first, slots, strings in layouts:
+            buf = bytearray(template)
+            _U32.pack_into(buf, at_first, first_cycle)
+            for off, dt, kind, src in slots:
+                if kind == "columns":  # consecutive float64 sequences of loop columns: one copy
+                    cols, stride = src
+                    dst = np.ndarray((len(cols), n), dtype=dt, buffer=buf, offset=off, strides=(stride, 8))
+                    dst[:] = rows[:, cols].T
+                    continue
+                v = rows[:, src] if isinstance(src, int) else derived[src]
+                dst = np.frombuffer(buf, dtype=dt, count=n, offset=off)
+                dst[:] = v if kind == "number" else _typed(kind, np.asarray(v, dtype=float))
+            dst = None  # (no view may be left on buf: the strings make it grow)
+            if strings is not None:
+                f, i = strings
+                e = CdrEncoder()
+                e.buf = buf  # (its alignment counts from the payload's start: the template's)
+                e.strings(rows[:, i] if i is not None else derived[f.name])
+            out.append((topic, bytes(buf)))
+        return out
+
+    def _compile(self, n: int, omit: frozenset[str]) -> list[_Layout]:
+        """Each topic's layout for ``n`` cycles, from the reference encoder."""
+        out: list[_Layout] = []
+        for topic, fields in self.plan:
+            e = CdrEncoder()
+            at_first = len(e.buf)  # uint32: aligned at the payload's start
+            e.scalar("uint32", 0)
+            slots: list[tuple[int, np.dtype, Kind, int | str]] = []
+            e.array("float64", np.zeros(n))
+            slots.append((len(e.buf) - 8 * n, CDR_DTYPES["float64"], "number", self.i_t))
+            strings: tuple[Field, int | None] | None = None
+            for f, i in fields:
+                if strings is not None:  # a field after a string: the template cannot hold it
+                    raise ValueError(f"{topic}: string field {strings[0].name} must be the last")
+                if f.column in omit:
+                    e.array(_ROS_TYPE[f.kind], _EMPTY)
+                elif f.kind == "string":
+                    strings = (f, i)
+                else:
+                    dt = CDR_DTYPES[_ROS_TYPE[f.kind]]
+                    e.array(_ROS_TYPE[f.kind], np.zeros(n, dt))
+                    slots.append((len(e.buf) - dt.itemsize * n, dt, f.kind, i if i is not None else f.name))
+            out.append((topic, e.bytes(), at_first, _grouped(slots, n), strings))
+        return out
+
+    def _encode_fields(
+        self, rows: np.ndarray, first_cycle: int, derived: Mapping[str, Any], omit: frozenset[str]
+    ) -> list[tuple[str, bytes]]:
         t = np.ascontiguousarray(rows[:, self.i_t])
         out = []
         for topic, fields in self.plan:
@@ -623,6 +725,7 @@ class CycleBatchEncoder:
         return out
 
 
+_U32 = struct.Struct("<I")
 _PLANS: dict[str, tuple[tuple[Member, ...], list[tuple[Field, str]]]] = {}
 GAUGE_SET = frozenset(GAUGE_COLUMNS)
 _EMPTY = np.zeros(0)
