@@ -277,8 +277,9 @@ def test_the_batch_encoder_gives_the_reference_encoders_bytes(seed: int) -> None
     checks by hand); both must give the same bytes for any batch: lengths 1 … 100, the gauge
     columns left out or not, names of every length (each string's padding differs)."""
     rng = random.Random(100 + seed)
-    enc = CycleBatchEncoder(COLUMNS)
-    for n in (1, rng.randrange(2, 100), 100):
+    lengths = (1, rng.randrange(2, 100), 100)
+    enc = CycleBatchEncoder(COLUMNS, template_lengths=lengths)
+    for n in lengths:
         rows = np.array([random_row(rng) for _ in range(n)])
         rows[rng.randrange(n), COLUMNS.index("x_n")] = -0.0
         extra = derived(n)

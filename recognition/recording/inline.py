@@ -33,6 +33,11 @@ from .schema import BATCH_CYCLES
 from .spawn import RecorderError
 from .writer import RecordingWriter, live_compression
 
+#: cycles the writer collects before it writes their batches together (the numpy work per call,
+#: ~40 small operations for the frames and the gauge check, is then shared by up to 10 batches);
+#: a flush, every flush interval, writes everything anyway: what a SIGKILL loses is unchanged
+WINDOW_CYCLES = 10 * BATCH_CYCLES
+
 # .process is imported where it is used: ``python -m recognition.recording.process`` imports this
 # package first, and a module imported before it runs as __main__ would run twice (runpy warns)
 
@@ -41,8 +46,9 @@ class InlineBuffer:
     """:class:`.handoff.HandoffBuffer`'s interface, straight into a writer in this process.
 
     Per cycle the loop only appends: each frame's tuple (``frame``, the master's frame hook),
-    the row and its flags (:meth:`cycle`); :meth:`cycle_done` counts, and every full batch, or
-    every ``batch_cycles`` cycles to see whether a flush is due, it lets the writer work. A
+    the row and its flags (:meth:`cycle`); :meth:`cycle_done` counts, and every
+    ``WINDOW_CYCLES``, or every ``batch_cycles`` cycles to see whether a flush is due (which
+    writes everything), it lets the writer work. A
     writer failure never reaches the loop: it is printed, the rest is counted as dropped and the
     file is finished at the end with what it has."""
 
@@ -65,7 +71,7 @@ class InlineBuffer:
         self._events = 0
         self._dropped = [0, 0, 0]  # cycles, frames, events
         self._next_check = self.check_every
-        self._due = min(self._next_check, BATCH_CYCLES)  # the next cycle count with work to do
+        self._due = min(self._next_check, WINDOW_CYCLES)  # the next cycle count with work to do
 
     # ------------------------------------------------------------------ the loop's path
     def cycle(self, flags: int, row: Sequence[float]) -> None:
@@ -80,13 +86,13 @@ class InlineBuffer:
             self._service(n)
 
     def _service(self, n: int) -> None:
-        """A batch is full, or a flush may be due."""
+        """The window is full, or a flush may be due."""
         if self.dead:
             self._drop_pending()
             self._due = n + 1
             return
         w = self.w
-        if len(self._rows) >= BATCH_CYCLES:
+        if len(self._rows) >= WINDOW_CYCLES:
             self._guard(self._write_full)
         if n >= self._next_check:
             self._next_check = n + self.check_every
@@ -94,7 +100,7 @@ class InlineBuffer:
             if now >= self.next_flush and not self.dead:
                 self._guard(w.flush)
                 self.next_flush = now + self.interval
-        self._due = min(self._next_check, n + max(1, BATCH_CYCLES - len(self._rows)))
+        self._due = min(self._next_check, n + max(1, WINDOW_CYCLES - len(self._rows)))
 
     def _write_full(self) -> None:
         lag = time.time() - self._rows[0][self.w.i_wall]  # the oldest record not yet in the file

@@ -20,7 +20,7 @@ import base64
 import dataclasses
 import json
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -628,7 +628,10 @@ class CycleBatchEncoder:
     numpy copy per field, or per run of float64 columns). The layout is the reference encoder's
     own, so the bytes are the same (tests/test_recording_format.py compares the two)."""
 
-    def __init__(self, columns: Sequence[str]) -> None:
+    def __init__(self, columns: Sequence[str], template_lengths: Collection[int] = (BATCH_CYCLES,)) -> None:
+        """``template_lengths``: the batch lengths worth a layout (a full batch; the partial
+        ones a flush or a gap leaves have lengths that rarely repeat: those go field by field)."""
+        self.template_lengths = frozenset(template_lengths)
         index = {c: i for i, c in enumerate(columns)}
         missing = sorted(recorded_columns() - set(index))
         if missing:
@@ -651,9 +654,9 @@ class CycleBatchEncoder:
         """(topic, message) for the batch; ``derived`` holds the derived fields (arrays, or a
         list of str for a string field) by name; the columns in ``omit`` go as empty sequences.
         ``reference``: field by field with :class:`.cdr.Encoder` (what the layouts come from)."""
-        if reference:
-            return self._encode_fields(rows, first_cycle, derived, omit)
         n = len(rows)
+        if reference or n not in self.template_lengths:
+            return self._encode_fields(rows, first_cycle, derived, omit)
         layouts = self._layouts.get((n, omit))
         if layouts is None:
             layouts = self._layouts[(n, omit)] = self._compile(n, omit)

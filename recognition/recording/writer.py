@@ -14,7 +14,9 @@ so the file's messages come in the order the per-cycle processing gave them.
 from __future__ import annotations
 
 import base64
+import itertools
 import math
+import struct
 import time
 from array import array
 from collections.abc import Mapping, Sequence
@@ -119,6 +121,11 @@ class RecordingWriter:
         self.ends: list[int] = []
         self.cycle_numbers: list[int] = []
         self.n_seen = 0
+        self.rows_done = 0  # rows written (the absolute index of rows[0])
+        # derived events of ingested rows, (absolute row, t, cycle, wall, source, action, what):
+        # written just before their row's batch, where the per-cycle processing wrote them
+        self._held: list[tuple[int, float, int, float, str, str, str]] = []
+        self._row_abs = 0
 
     # ------------------------------------------------------------------ set-up
     def begin(self, info: Mapping[str, Any], attachments: Sequence[tuple[str, str, bytes]]) -> None:
@@ -141,6 +148,7 @@ class RecordingWriter:
         )
         self.i_fn = idx["f_n"]
         self._pick = itemgetter(self.i_t, self.i_wall, self.i_act, self.i_contact)
+        self._row = struct.Struct(f"<{len(self.columns)}d")
         self.i_gauge = [idx[c] for c in GAUGE_COLUMNS]
         self.gauge = GaugeWrench.from_metadata(info["metadata"])
         self.qd = tuple(float(x) for x in info.get("motor_velocity_matrix", (0.0, 0.0, 0.0, 0.0)))
@@ -237,65 +245,100 @@ class RecordingWriter:
         ):
             self._prev_t, self._prev_cycle, self._prev_wall = tl[-1], cl[-1], wl[-1]
         else:
-            for row, a, c, tt, w in zip(new, ai.tolist(), cl, tl, wl, strict=True):
+            for j, (row, a, c, tt, w) in enumerate(zip(new, ai.tolist(), cl, tl, wl, strict=True)):
+                self._row_abs = self.rows_done + i0 + j
                 self._derived_events(row, a, c, tt, w)
         self.last_cycle, self.last_t, self.last_wall = cl[-1], tl[-1], wl[-1]
         self.n_seen = len(rows)
 
     def write_ready(self, everything: bool = False, tail: bool = False) -> None:
         """Write the collected cycles as batches of consecutive cycles, ``BATCH_CYCLES`` at
-        most: the full ones, or (``everything``) all; ``tail``: the frames held after the last
-        cycle too (they belong to the cycle after it)."""
+        most: the full ones (and those a gap ends), or (``everything``) all; ``tail``: the frames
+        held after the last cycle too (they belong to the cycle after it). The batches are
+        prepared together (rows, frames, gauge check, derived fields), then written one by one."""
         self._ingest()
-        while self.rows:
-            n = min(len(self.rows), BATCH_CYCLES)
-            c = np.asarray(self.cycle_numbers[:n], dtype=np.int64)
-            brk = np.flatnonzero(np.diff(c) != 1)
-            k = int(brk[0]) + 1 if brk.size else n
-            if k == n and n < BATCH_CYCLES and not everything:
-                return
-            self._write_rows(k, tail and k == len(self.rows))
-        if tail and len(self.pending):
-            self._write_rows(0, True)
+        n = len(self.rows)
+        bounds: list[tuple[int, int]] = []
+        if n:
+            c = np.asarray(self.cycle_numbers, dtype=np.int64)
+            starts = [0, *(np.flatnonzero(np.diff(c) != 1) + 1).tolist(), n]
+            for a, b in itertools.pairwise(starts):
+                bounds += [(s, min(s + BATCH_CYCLES, b)) for s in range(a, b, BATCH_CYCLES)]
+            if not everything and bounds[-1][1] - bounds[-1][0] < BATCH_CYCLES:
+                bounds.pop()  # the batch in progress
+        if bounds or (tail and len(self.pending)):
+            self._write_batches(bounds, tail and (not bounds or bounds[-1][1] == n))
 
     def write_batch(self) -> None:
         """Everything collected so far (a batch holds consecutive cycles only)."""
         self.write_ready(everything=True)
 
-    def _write_rows(self, k: int, tail: bool) -> None:
-        """The first ``k`` collected cycles (and their frames; ``tail``: every frame held) as one
-        message per per-cycle topic and one of CAN frames; log time = the first cycle's wall clock."""
+    def _write_batches(self, bounds: list[tuple[int, int]], tail: bool) -> None:
+        """The collected cycles ``bounds`` (consecutive (start, end) rows from the first) with
+        their frames (``tail``: every frame held), each batch as one message per per-cycle topic
+        and one of CAN frames; log time = the batch's first cycle's wall clock."""
+        k = bounds[-1][1] if bounds else 0
         base = self.pending.base
-        ends = self.ends[:k]
-        n_frames = len(self.pending) if tail else (ends[-1] - base if k else 0)
-        cycles = np.asarray(self.cycle_numbers[:k], dtype=np.uint32)
-        per_row = np.diff(np.asarray([base, *ends], dtype=np.int64))
-        frame_cycle = np.repeat(cycles, per_row)
+        ends = np.asarray(self.ends[:k], dtype=np.int64) - base  # frames up to each row's end
+        n_frames = len(self.pending) if tail else (int(ends[-1]) if k else 0)
+        cycles = np.asarray(self.cycle_numbers[:k], dtype=np.int64)
+        frame_cycle = np.repeat(cycles, np.diff(ends, prepend=0))
         if n_frames > frame_cycle.size:  # after the last cycle: the cycle after it
             after = (self.last_cycle + 1) if self.last_cycle is not None else 0
-            frame_cycle = np.concatenate([frame_cycle, np.full(n_frames - frame_cycle.size, after, np.uint32)])
+            frame_cycle = np.concatenate([frame_cycle, np.full(n_frames - frame_cycle.size, after, np.int64)])
         frames = (frame_cycle, *self.pending.take(n_frames))
         self.frames += n_frames
-        if k:
-            rows = np.asarray(self.rows[:k], dtype=float)
-            first = int(cycles[0])
-            log_ns = to_ns(float(rows[0, self.i_wall]))
-            omit = self._gauge_omit(rows, first, frames)
-            derived = self._derived(rows, self.flags[:k])
-            for topic, data in self.encoder.encode(rows, first, derived, omit):
+        if not k:  # frames after the last cycle only
+            self._add_bytes(CAN_FRAME.topic, can_frames_arrays(*frames), to_ns(float(frames[1][0])))
+            return
+        # (packing each row tuple and viewing the bytes: ~1.6× faster than np.asarray of tuples)
+        rows = np.frombuffer(b"".join([self._row.pack(*r) for r in self.rows[:k]]), dtype="<f8").reshape(k, -1)
+        wrench = self._gauge_wrench(cycles, frames)
+        derived = self._derived(rows, self.flags[:k])
+        for a, b in bounds:
+            self._release(self.rows_done + b)
+            batch = rows[a:b]
+            log_ns = to_ns(float(batch[0, self.i_wall]))
+            omit = self._gauge_omit(batch, None if wrench is None else wrench[a:b])
+            fields = {name: v[a:b] for name, v in derived.items()}
+            for topic, data in self.encoder.encode(batch, int(cycles[a]), fields, omit):
                 self._add_bytes(topic, data, log_ns)
-            del self.rows[:k], self.flags[:k], self.ends[:k], self.cycle_numbers[:k]
-            self.n_seen -= k
-        else:  # frames after the last cycle only
-            log_ns = to_ns(float(frames[1][0]))
-        if n_frames:
-            self._add_bytes(CAN_FRAME.topic, can_frames_arrays(*frames), log_ns)
+            f0 = int(ends[a - 1]) if a else 0
+            f1 = n_frames if b == k else int(ends[b - 1])
+            if f1 > f0:
+                self._add_bytes(CAN_FRAME.topic, can_frames_arrays(*(col[f0:f1] for col in frames)), log_ns)
+        del self.rows[:k], self.flags[:k], self.ends[:k], self.cycle_numbers[:k]
+        self.n_seen -= k
+        self.rows_done += k
+
+    def _hold(self, t: float, cyc: int, wall: float, source: str, action: str, what: str) -> None:
+        """A derived event of the row being ingested, written by :meth:`_release`."""
+        self._held.append((self._row_abs, t, cyc, wall, source, action, what))
+
+    def _release(self, upto: int) -> None:
+        """Write the held events of rows before absolute row ``upto``, in order."""
+        held = self._held
+        i = 0
+        while i < len(held) and held[i][0] < upto:
+            self._event(*held[i][1:])
+            i += 1
+        if i:
+            del held[:i]
+
+    def _settle(self) -> None:
+        """Before any other message: the full batches and every derived event so far, so the
+        file's order is the per-cycle processing's (batches as they filled, events as they came)."""
+        self.write_ready()
+        if self._held:
+            self._release(self.rows_done + len(self.rows))
 
     def drop_pending(self) -> tuple[int, int]:
-        """Forget what was collected and not written (after a writer failure): (cycles not yet
-        ingested, frames) dropped; ingested cycles were counted as received."""
-        cycles = len(self.rows) - self.n_seen
+        """Forget what was collected and not written (after a writer failure): the (cycles,
+        frames) dropped, which no longer count as received."""
+        cycles = len(self.rows)
+        self.cycles -= self.n_seen  # (ingested: counted as received)
         frames = len(self.pending)
+        self._held.clear()
         self.rows.clear()
         self.flags.clear()
         self.ends.clear()
@@ -304,15 +347,23 @@ class RecordingWriter:
         self.pending.clear()
         return cycles, frames
 
-    def _gauge_omit(self, rows: np.ndarray, first: int, frames: tuple[np.ndarray, ...]) -> frozenset[str]:
-        """The sensor-frame wrench columns when the batch's gauge frames give them back bit for
-        bit (the reader recomputes them: ~12 % of the file), else nothing."""
-        if self.gauge is not None:
-            cycle, _, ids, rx, dlc, data = frames
-            w = wrench_of_frames(self.gauge, first, len(rows), cycle, ids, rx, dlc, data)
-            if same_bits(w, rows[:, self.i_gauge]):
-                self.wrench_from_gauges += 1
-                return GAUGE_SET
+    def _gauge_wrench(self, cycles: np.ndarray, frames: tuple[np.ndarray, ...]) -> np.ndarray | None:
+        """The sensor-frame wrench of each collected row as the reader recomputes it from the
+        gauge frames (:func:`.gauges.wrench_of_frames` over these frames; a sample never spans
+        cycles: the master forgets a half at each cycle's request), or None without a sensor."""
+        if self.gauge is None:
+            return None
+        frame_cycle, _, ids, rx, dlc, data = frames
+        c0 = int(cycles[0])
+        w = wrench_of_frames(self.gauge, c0, int(cycles[-1]) - c0 + 1, frame_cycle, ids, rx, dlc, data)
+        return w[cycles - c0]
+
+    def _gauge_omit(self, rows: np.ndarray, wrench: np.ndarray | None) -> frozenset[str]:
+        """The sensor-frame wrench columns when the gauge frames give them back bit for bit
+        (the reader recomputes them: ~12 % of the file), else nothing."""
+        if wrench is not None and same_bits(wrench, rows[:, self.i_gauge]):
+            self.wrench_from_gauges += 1
+            return GAUGE_SET
         self.wrench_written += 1
         return frozenset()
 
@@ -342,7 +393,7 @@ class RecordingWriter:
     def _derived_events(self, row: Sequence[float], ai: int, cyc: int, t: float, wall: float) -> None:
         if ai != self.action:
             if self.action is not None and 0 <= self.action < len(self.sequence):
-                self._event(
+                self._hold(
                     self._prev_t,
                     self._prev_cycle,
                     self._prev_wall,
@@ -351,7 +402,7 @@ class RecordingWriter:
                     "end",
                 )
             if 0 <= ai < len(self.sequence):
-                self._event(t, cyc, wall, "trial", self.sequence[ai], "start")
+                self._hold(t, cyc, wall, "trial", self.sequence[ai], "start")
             self.action = ai
         self._prev_t, self._prev_cycle, self._prev_wall = t, cyc, wall
         c = bool(row[self.i_contact])
@@ -366,7 +417,7 @@ class RecordingWriter:
             c0, t0, w0, f0 = self.contact_streak
             name = self.sequence[ai] if 0 <= ai < len(self.sequence) else ""
             what = f"contact (f⊥ = {f0:.3f} N)" if c else f"contact lost (f⊥ = {f0:.3f} N)"
-            self._event(t0, c0, w0, "trial", name, what)
+            self._hold(t0, c0, w0, "trial", name, what)
             self.contact = c
             self.streak_n = 0
             self.contact_streak = None
@@ -386,14 +437,14 @@ class RecordingWriter:
         self.events += 1
 
     def _event_now(self, source: str, action: str, what: str) -> None:
-        self._ingest()
+        self._settle()
         t = self.last_t
         self._event(t, self.last_cycle or 0, self.last_wall, source, action, what)
 
     def restitution(self, result: Mapping[str, Any], counted: bool = True) -> None:
         """A tap's estimate (``dataclasses.asdict(RestitutionResult)`` + ``ok``, ``tap``), written
         when the loop measured it."""
-        self._ingest()
+        self._settle()
         if counted:
             self.events_from_loop += 1
         ct = result.get("contact_time")
@@ -403,7 +454,7 @@ class RecordingWriter:
 
     def context(self, surface_x: float, kappa_probe: float) -> None:
         """The trial context changed during the current cycle (NaN = not set)."""
-        self._ingest()
+        self._settle()
         self.events_from_loop += 1
         msg = context_message(self.last_t, self.last_cycle or 0, surface_x, kappa_probe)
         self._add(CONTEXT.topic, msg, to_ns(self.last_wall))
@@ -411,7 +462,7 @@ class RecordingWriter:
     def event(self, source: int, t: float, action: str, what: str) -> None:
         """An event from the loop: a trial event at robot time ``t``, or a driver event (EMCY,
         error frame) that the loop noticed in the current cycle."""
-        self._ingest()
+        self._settle()
         self.events_from_loop += 1
         if source == 1:
             self._event_now("driver", action, what)
