@@ -13,13 +13,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any, Union
 
 from . import wire
 from .handoff import HandoffBuffer
 
+if TYPE_CHECKING:
+    from .inline import InlineBuffer
 
-def _events(buf: HandoffBuffer, source: int, events: list[tuple[float, str, str]], start: int) -> int:
+#: what the sinks feed: the pipe's hand-off buffer, or the in-process one (same interface)
+Buffer = Union[HandoffBuffer, "InlineBuffer"]
+
+
+def _events(buf: Buffer, source: int, events: list[tuple[float, str, str]], start: int) -> int:
     """Pack ``events[start:]`` (rare: allocation is fine here); the new count."""
     for t, action, what in events[start:]:
         buf.event(source, t, action, what)
@@ -29,7 +35,7 @@ def _events(buf: HandoffBuffer, source: int, events: list[tuple[float, str, str]
 class RobotSink:
     """The robot's frames, freshness flags and driver events → the buffer."""
 
-    def __init__(self, robot: Any, buf: HandoffBuffer) -> None:
+    def __init__(self, robot: Any, buf: Buffer) -> None:
         self.robot = robot
         self.buf = buf
         self.stats = robot.stats
@@ -58,7 +64,7 @@ class RobotSink:
 class TrialSink:
     """The trial's events, context changes and taps → the buffer."""
 
-    def __init__(self, buf: HandoffBuffer, events: list[tuple[float, str, str]], ctx: Any = None, rest: Any = None):
+    def __init__(self, buf: Buffer, events: list[tuple[float, str, str]], ctx: Any = None, rest: Any = None):
         self.buf = buf
         self.events = events
         self.n_events = len(events)
