@@ -75,8 +75,9 @@ class InlineBuffer:
 
     # ------------------------------------------------------------------ the loop's path
     def cycle(self, flags: int, row: Sequence[float]) -> None:
-        """One cycle record (the loop's row: kept by reference until its batch is written)."""
-        self._rows.append(row)
+        """One cycle record, kept until its batch is written: ``tuple()`` returns the loop's row
+        tuple itself (no copy) and copies anything mutable the loop might reuse."""
+        self._rows.append(tuple(row))
         self._flags.append(flags)
         self._ends.append(self._store.base + (len(self._flat) >> 2))
 
