@@ -85,9 +85,12 @@ def _context_at(rec: Recording) -> list[tuple[int, float | None, float | None]]:
 
 
 def _complete_rows(rec: Recording) -> tuple[int, str]:
-    """How many leading rows have every replay input and the action (a recovered file's last
-    batches may hold some topics' cycles and not others: NaN there), and a note if rows were cut."""
-    needed = np.column_stack([rec[c] for c in (*INPUTS, "action")]) if len(rec) else np.zeros((0, 1))
+    """How many leading rows have every replay input, the action and the recorded estimates to
+    compare with (a recovered file's last batches may hold some topics' cycles and not others:
+    NaN there), and a note if rows were cut. The estimates' topic is judged by its ``healthy``
+    flag, never NaN where the topic has the cycle: a diverged κ̂ may be NaN and is compared."""
+    names = (*INPUTS, "action", *(("healthy",) if "healthy" in rec else ()))
+    needed = np.column_stack([rec[c] for c in names]) if len(rec) else np.zeros((0, 1))
     gaps = np.flatnonzero(np.isnan(needed).any(axis=1))
     if not gaps.size:
         return len(rec), ""

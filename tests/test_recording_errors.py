@@ -16,7 +16,9 @@ from mcap.writer import Writer
 from recorded import record_tap
 
 from realtime.cli import main
+from realtime.replay import replay
 from recognition.recording import RecordingError, load, recover
+from recognition.recording.schema import CYCLE_TOPICS
 
 HINT = "hman recover"
 
@@ -202,6 +204,20 @@ def test_recover_a_truncated_file_and_a_complete_one(
     assert "complete file" in capsys.readouterr().out
     copy = load(tmp_path / "copy.mcap")
     assert copy.counts == {**whole.counts} and copy.status == whole.status
+
+
+def test_replay_of_a_file_cut_between_the_topics_of_one_batch(good: Path) -> None:
+    """A cut may keep a batch's /hman/command and /hman/robot_state and lose its /hman/dekf (the
+    reader gives NaN there): the replay stops before those cycles instead of comparing with NaN
+    (found as a flaky `recover` + `replay` test whose 2/3 cut fell inside a batch)."""
+    rec = load(good)
+    n, lost = len(rec), 100
+    for name in next(t for t in CYCLE_TOPICS if t.topic == "/hman/dekf").fields:
+        col = rec.columns[name.column or name.name] = rec[name.column or name.name].copy()
+        col[n - lost :] = np.nan
+    res = replay(rec)
+    assert res.cycles == n - lost and res.exact
+    assert f"{lost} of {n} cycles" in res.incomplete
 
 
 # ---------------------------------------------------------------------------- never destroy a recording
