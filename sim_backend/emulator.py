@@ -33,24 +33,30 @@ log = logging.getLogger(__name__)
 
 
 class DataFrame(can.Message):
-    """A standard 11-bit data frame: a ``can.Message`` like ``can.Message(arbitration_id=…,
-    data=…, is_extended_id=False)``, built with a third of its keyword constructor's cost (the
-    force sensor's two replies every cycle)."""
+    """A standard 11-bit data frame received by the master: a real ``can.Message`` (so it may
+    go to a real bus, python-can's virtual bus or canopen's notifier), built with four stores
+    instead of ``can.Message``'s keyword constructor (the force sensor's two replies every cycle).
+
+    What is the same for every such frame (standard id, a data frame, classic CAN, received) is
+    a class attribute shadowing ``can.Message``'s slot: read as usual, never written (nothing
+    writes them on a frame it was given; python-can's buses copy before they set ``channel``).
+    ``data`` is the ``bytes`` it was given (bytes-like, ``len()`` = DLC, as the master reads it).
+    """
 
     __slots__ = ()
+    is_extended_id = False
+    is_remote_frame = False
+    is_error_frame = False
+    channel = None
+    is_fd = False
+    is_rx = True
+    bitrate_switch = False
+    error_state_indicator = False
 
-    def __init__(self, can_id: int, data: bytes) -> None:  # every slot, without can.Message.__init__
+    def __init__(self, can_id: int, data: bytes) -> None:  # without can.Message.__init__'s checks
         self.timestamp = 0.0
         self.arbitration_id = can_id
-        self.is_extended_id = False
-        self.is_remote_frame = False
-        self.is_error_frame = False
-        self.channel = None
-        self.is_fd = False
-        self.is_rx = True
-        self.bitrate_switch = False
-        self.error_state_indicator = False
-        self.data = bytearray(data)
+        self.data = data
         self.dlc = len(data)
 
 
@@ -122,6 +128,9 @@ class Emulator:
             )
             for node in cfg.drives.nodes
         ]
+        self._routes: dict[int, tuple[Callable[[bytes], bool], ...]] | None = None  # _build_routes
+        for d in self.drives:
+            d.on_rx_change = self._drop_routes
         self.netft = EmulatedNetFt(cfg.force_sensor, cfg.plant, np.random.default_rng(sensor_ss), self._send)
         self.stats = EmulatorStats()
         self.sim_time = 0.0
@@ -130,6 +139,7 @@ class Emulator:
         # Everything the canopen LocalNodes answer (NMT, SDO requests); the rest is foreign.
         self._canopen_ids = {0x000} | {0x600 + n.node_id for n in cfg.drives.nodes}
         self._booted = False
+        self._polled_at: float | None = None  # ``now`` of the last poll
         self.faults = None  # a sim_backend.faults.FaultInjector installs itself here
         #: the time heartbeats, consumer timeouts and boot delays run on (:meth:`lockstep`)
         self.clock: Callable[[], float] = time.monotonic
@@ -185,9 +195,18 @@ class Emulator:
                     plant = self.plant
                     if not self.netft.on_frame(cid & 0xF, data, plant.f_normal, plant.f_tangential):
                         stats.bad_length += 1
-                elif self._drive_frame(cid, data, msg.timestamp):
-                    pass
-                elif cid in self._canopen_ids:
+                    return
+                routes = self._routes
+                if routes is None:
+                    routes = self._build_routes()
+                handlers = routes.get(cid)
+                if handlers is not None:
+                    handled = False
+                    for take in handlers:  # every drive taking it: a COB-ID may be shared (a broadcast RPDO)
+                        handled |= take(data)
+                    if handled:
+                        return
+                if cid in self._canopen_ids:
                     self.network.notify(cid, bytearray(data), msg.timestamp)
                 else:
                     stats.unknown_id += 1
@@ -195,11 +214,19 @@ class Emulator:
             stats.errors += 1
             log.exception("emulator: error handling CAN id 0x%03X data %s", cid, bytes(msg.data).hex())
 
-    def _drive_frame(self, cid: int, data: bytes, timestamp: float) -> bool:
-        handled = False
-        for d in self.drives:  # every drive: a COB-ID may be shared (e.g. a broadcast RPDO)
-            handled |= d.handle_frame(cid, data, timestamp)
-        return handled
+    def _build_routes(self) -> dict[int, tuple[Callable[[bytes], bool], ...]]:
+        """The dispatch table: each id the drives take (RPDOs, consumed heartbeats) → what each
+        drive taking it runs (:meth:`EmulatedDrive.rx_handlers`, in drive order, as
+        :meth:`EmulatedDrive.handle_frame` would)."""
+        routes: dict[int, tuple[Callable[[bytes], bool], ...]] = {}
+        for d in self.drives:
+            for cob, take in d.rx_handlers().items():
+                routes[cob] = (*routes.get(cob, ()), take)
+        self._routes = routes
+        return routes
+
+    def _drop_routes(self) -> None:
+        self._routes = None  # a drive's PDO or heartbeat-consumer configuration changed
 
     def _on_sync(self) -> None:
         """Lockstep: advance the plant one period, then publish.
@@ -228,10 +255,22 @@ class Emulator:
         self.drives[1].set_feedback(q2 + off2, w2, t2)
 
     def poll(self, now: float | None = None) -> None:
-        """Send what is due by time rather than by frame (heartbeats); ``now`` on :attr:`clock`."""
+        """Send what is due by time rather than by frame (heartbeats); ``now`` on :attr:`clock`.
+
+        A second poll at the instant of the last one runs only if a drive has something due
+        (:meth:`EmulatedDrive.poll_due`): the inline bus polls twice a cycle, and on the lockstep
+        clock both fall on the same instant."""
         now = self.clock() if now is None else now
+        drives = self.drives
+        if now == self._polled_at:  # looked at without the lock: at worst a poll runs for nothing
+            for d in drives:
+                if d.poll_due(now):
+                    break
+            else:
+                return
         with self._lock:
-            for d in self.drives:
+            self._polled_at = now
+            for d in drives:
                 d.poll(now)
 
     # ------------------------------------------------------------------ thread

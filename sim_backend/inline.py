@@ -29,8 +29,12 @@ class _EmulatorEnd(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         msg.timestamp = time.time()
         master = self._master
-        if not master._accepts(msg):
-            return  # what the master's filters would drop in recv() never enters its queue
+        exact = master._exact
+        if exact is None or msg.is_error_frame:  # InlineBus._accepts, the exact case inlined
+            if not master._accepts(msg):
+                return  # what the master's filters would drop in recv() never enters its queue
+        elif msg.is_extended_id or (msg.arbitration_id & exact[0]) not in exact[1]:
+            return
         master._rx.append(msg)
         if master._waiting:  # another thread (canopen's notifier during set-up) waits in recv
             with master._cond:
@@ -120,8 +124,10 @@ class InlineBus(can.BusABC):
         loop's last look at the queue every cycle) is one pass of that path, as python-can's
         ``recv`` would make it, without its bookkeeping."""
         rx = self._rx
-        if rx and self.clock() < self._next_poll:
-            return rx.popleft()
+        if rx:
+            emulator = self.emulator  # self.clock() without its own call: ~5 times a cycle
+            if emulator is None or emulator.clock() < self._next_poll:
+                return rx.popleft()
         if timeout == 0.0:
             return self._recv_internal(0.0)[0]
         return super().recv(timeout)
@@ -153,12 +159,19 @@ class InlineBus(can.BusABC):
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         rx = self._rx
         clock = self.clock
-        now = clock()
-        if now >= self._next_poll and self.emulator is not None:
+        emulator = self.emulator
+        now = clock() if emulator is None else emulator.clock()  # self.clock(), one call less
+        polled = emulator is not None and now >= self._next_poll
+        if polled:
             # Heartbeats are due by their clock's time, also while frames keep arriving (flat out).
             self._next_poll = now + 0.001
             self._poll(now)
-        if not rx and self.emulator is not None:
+        if not rx and emulator is not None and timeout == 0.0:
+            # Not waiting (the loop's last look every cycle): one look at what is due now, which
+            # the poll above, if it ran, just took.
+            if not polled:
+                self._poll(now)
+        elif not rx and emulator is not None:
             # Nothing queued: only time-driven frames (heartbeats) can still come; let the
             # emulator produce them while waiting out the timeout (a wall-clock wait).
             deadline = None if timeout is None else time.monotonic() + timeout

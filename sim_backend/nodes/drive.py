@@ -54,6 +54,7 @@ core's business, mirroring the master's façade). Only the emulator thread shoul
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from collections.abc import Callable
@@ -90,7 +91,7 @@ from hman_driver.heartbeat import (
 )
 
 from .heartbeat import HeartbeatConsumer, HeartbeatProducer
-from .pdo import PdoEngine, is_restricted_cob_id, value_key
+from .pdo import PdoChannel, PdoEngine, is_restricted_cob_id, value_key
 from .slave import (
     ABORT_INVALID_VALUE,
     ABORT_READ_ONLY,
@@ -214,6 +215,9 @@ class EmulatedDrive:
     #: the drive's own time (heartbeat consumer, boot delay): monotonic seconds, or the emulator's
     #: lockstep time (:meth:`sim_backend.Emulator.lockstep`) when it runs flat out
     clock: Callable[[], float] = staticmethod(time.monotonic)
+    #: called whenever the ids :meth:`handle_frame` takes change (a PDO or heartbeat-consumer
+    #: configuration, reset communication): the emulator then rebuilds its dispatch table
+    on_rx_change: Callable[[], None] = staticmethod(lambda: None)
 
     def __init__(
         self,
@@ -373,13 +377,31 @@ class EmulatedDrive:
         """Process a frame if it is one of this drive's RPDOs (or a heartbeat it consumes);
         returns whether it was. RPDOs are applied only in OPERATIONAL (see :mod:`.pdo`)."""
         channels = self._pdo.rpdo_by_cob.get(can_id)
-        if channels is None:
-            if can_id in self._consumer.cob_ids and not self.silent:
-                self._consumer.received(can_id, self.clock())
-                return True
-            return False
+        if channels is not None:
+            return self._take_rpdo(channels, data)
+        if can_id in self._consumer.cob_ids:
+            return self._take_heartbeat(can_id, data)
+        return False
+
+    def rx_handlers(self) -> dict[int, Callable[[bytes], bool]]:
+        """The ids :meth:`handle_frame` takes now, each with what it runs for it (``data →
+        handled``): the emulator's dispatch table, rebuilt whenever :attr:`on_rx_change` says."""
+        out: dict[int, Callable[[bytes], bool]] = {
+            cob: functools.partial(self._take_rpdo, channels) for cob, channels in self._pdo.rpdo_by_cob.items()
+        }
+        for cob in self._consumer.cob_ids:
+            out.setdefault(cob, functools.partial(self._take_heartbeat, cob))
+        return out
+
+    def _take_rpdo(self, channels: tuple[PdoChannel, ...], data: bytes | bytearray) -> bool:
         if self._nmt == NMT_OPERATIONAL and not self.silent:
             self._pdo.receive(channels, data, self._t)
+        return True
+
+    def _take_heartbeat(self, can_id: int, data: bytes | bytearray) -> bool:
+        if self.silent:
+            return False
+        self._consumer.received(can_id, self.clock())
         return True
 
     def sync_actuate(self) -> None:
@@ -420,6 +442,18 @@ class EmulatedDrive:
         for cob in self._consumer.cob_ids:
             if node_id is None or cob == 0x700 + node_id:
                 self._consumer.received(cob, now)
+
+    def poll_due(self, now: float) -> bool:
+        """Whether :meth:`poll` at ``now`` could do anything when a poll at this same ``now``
+        already ran: a transition to finish, a boot-up or a heartbeat due (a producer restarted
+        since sends at once). The heartbeat consumer never needs a second look at one instant:
+        a silence cannot grow within it, and a heartbeat heard only ends one."""
+        heartbeat = self._heartbeat
+        return (
+            self._auto_pending
+            or (self._boot_at is not None and now >= self._boot_at)
+            or bool(heartbeat.period_s and now >= heartbeat.next_due and self._nmt != NMT_INITIALISING)
+        )
 
     def poll(self, now: float | None = None) -> None:
         """Housekeeping between frames: a late boot-up, the end of fault reactions and quick
@@ -700,6 +734,7 @@ class EmulatedDrive:
         def configure(value: int) -> None:
             with self._lock:
                 self._consumer.configure(sub, value)
+            self.on_rx_change()
 
         return configure
 
@@ -781,10 +816,12 @@ class EmulatedDrive:
     def _send_msg(self, msg: can.Message) -> None:
         if self.silent:
             return
-        network = self.network
+        # Without canopen's ``network.send_lock`` (a lock costs as much as the send here, and
+        # this is every TPDO and heartbeat): the emulator calls the drive under its own lock,
+        # which serialises its sends, and the buses it runs on (inline, python-can's virtual,
+        # SocketCAN) take concurrent sends anyway.
         try:
-            with network.send_lock:
-                network.bus.send(msg)
+            self.network.bus.send(msg)
         except can.CanError:
             self.tx_errors += 1  # a real drive loses the frame too; the master sees it missing
 
@@ -807,6 +844,7 @@ class EmulatedDrive:
             setter(od.decode_raw(data))
         elif self._pdo.owns(index):
             self._pdo.write(index, subindex, od.decode_raw(data))
+            self.on_rx_change()
         elif key in self._v:
             self._v[key] = od.decode_raw(data)
 
@@ -874,3 +912,4 @@ class EmulatedDrive:
                 self._consumer.configure(sub, od_value(od, 0x1016, sub))
         self._error_behaviour = od_value(od, 0x1029, 1) if has(od, 0x1029, 1) else None
         self._pdo.load_defaults(self.eds_path)
+        self.on_rx_change()

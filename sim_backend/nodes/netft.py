@@ -176,8 +176,8 @@ class EmulatedNetFt:
         lim = GAUGE_LIMIT  # clipped as the board shows saturation
         rows = zip(noise[i], self._normal_list, self._tangential_list, self._offset_list, strict=True)
         return [
-            lim if v > lim else -lim if v < -lim else v
-            for v in [round(g_noise + (f_normal * g_n + f_tangential * g_t + off)) for g_noise, g_n, g_t, off in rows]
+            lim if (v := round(g_noise + (f_normal * g_n + f_tangential * g_t + off))) > lim else -lim if v < -lim else v
+            for g_noise, g_n, g_t, off in rows
         ]
 
     def _noise_block(self) -> list[list[float]]:
@@ -199,7 +199,9 @@ class EmulatedNetFt:
         if opcode == OP_READ_GAUGES and not data:  # the 1 kHz request: no checks below apply
             self.requests += 1
             a, b = encode_gauges(self._status_word(), self.gauges(f_normal, f_tangential))
-            ids = self._reply_ids()
+            base, ids = self._ids
+            if base != self.base:
+                ids = self._reply_ids()
             send = self.send
             send(ids[OP_READ_GAUGES], a)
             send(ids[OP_GAUGES_B], b)
