@@ -185,34 +185,37 @@ class Emulator:
         if faults is not None and not faults.incoming(msg):
             return  # fault injection: this frame never reaches the nodes
         cid = msg.arbitration_id
+        lock = self._lock
+        lock.acquire()  # not ``with``: half its cost, and this is every frame
         try:
-            with self._lock:
-                if cid == self._sync_id:  # SYNC first: a third of the frames, and its data is unused
-                    self._on_sync()
+            if cid == self._sync_id:  # SYNC first: a third of the frames, and its data is unused
+                self._on_sync()
+                return
+            data = bytes(msg.data)
+            if cid in self._ft_ids:
+                plant = self.plant
+                if not self.netft.on_frame(cid & 0xF, data, plant.f_normal, plant.f_tangential):
+                    stats.bad_length += 1
+                return
+            routes = self._routes
+            if routes is None:
+                routes = self._build_routes()
+            handlers = routes.get(cid)
+            if handlers is not None:
+                handled = False
+                for take in handlers:  # every drive taking it: a COB-ID may be shared (a broadcast RPDO)
+                    handled |= take(data)
+                if handled:
                     return
-                data = bytes(msg.data)
-                if cid in self._ft_ids:
-                    plant = self.plant
-                    if not self.netft.on_frame(cid & 0xF, data, plant.f_normal, plant.f_tangential):
-                        stats.bad_length += 1
-                    return
-                routes = self._routes
-                if routes is None:
-                    routes = self._build_routes()
-                handlers = routes.get(cid)
-                if handlers is not None:
-                    handled = False
-                    for take in handlers:  # every drive taking it: a COB-ID may be shared (a broadcast RPDO)
-                        handled |= take(data)
-                    if handled:
-                        return
-                if cid in self._canopen_ids:
-                    self.network.notify(cid, bytearray(data), msg.timestamp)
-                else:
-                    stats.unknown_id += 1
+            if cid in self._canopen_ids:
+                self.network.notify(cid, bytearray(data), msg.timestamp)
+            else:
+                stats.unknown_id += 1
         except Exception:  # a malformed frame must never stop the emulator
             stats.errors += 1
             log.exception("emulator: error handling CAN id 0x%03X data %s", cid, bytes(msg.data).hex())
+        finally:
+            lock.release()
 
     def _build_routes(self) -> dict[int, tuple[Callable[[bytes], bool], ...]]:
         """The dispatch table: each id the drives take (RPDOs, consumed heartbeats) → what each
@@ -234,17 +237,20 @@ class Emulator:
         As a real drive with a synchronous RPDO, the torque acting over the period that ends at this
         SYNC is the one applied at the previous SYNC; the RPDO received since then is applied by
         ``on_sync`` now and acts over the next period (one period of actuation delay)."""
-        if self.faults is not None:
-            self.faults.on_sync()
-        t1 = self.drives[0].torque_command_nm
-        t2 = self.drives[1].torque_command_nm
+        faults = self.faults
+        if faults is not None:
+            faults.on_sync()
+        drives = self.drives
+        t1 = drives[0].torque_command_nm
+        t2 = drives[1].torque_command_nm
         u_n, u_t = self.kin.torques_to_forces(t1, t2)
-        self.plant.step(u_n, u_t, self.period)
-        self.sim_time += self.period
+        period = self.period
+        self.plant.step(u_n, u_t, period)
+        t = self.sim_time = self.sim_time + period
         self.stats.syncs += 1
         self._feedback(t1, t2)
-        for d in self.drives:
-            d.on_sync(self.sim_time)
+        for d in drives:
+            d.on_sync(t)
 
     def _feedback(self, t1: float = 0.0, t2: float = 0.0) -> None:
         p = self.plant

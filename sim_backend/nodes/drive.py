@@ -39,6 +39,10 @@ thread that does, per received frame::
     for d in drives:
         d.poll(time.monotonic())                     # heartbeats, boot-up, end of fault reactions
 
+(:class:`sim_backend.Emulator` does the same with a dispatch table, CAN id → the drives'
+:meth:`EmulatedDrive.rx_handlers`, rebuilt when :attr:`EmulatedDrive.on_rx_change` says, and
+polls again at the same instant only when :meth:`EmulatedDrive.poll_due`.)
+
 Timing: a synchronous RPDO (types 0..240, the torque) received in period k is actuated at the next
 SYNC, as CiA 301 says, so in the loop above it drives the plant over period k+1, exactly the dead
 time of a real drive. Call :meth:`EmulatedDrive.sync_actuate` for every drive before reading

@@ -167,18 +167,30 @@ class EmulatedNetFt:
         # Plain Python on the six floats: numpy's per-call overhead on 6-vectors costs more than
         # the arithmetic. The expression is the one numpy evaluated element by element
         # (noise + ((f⊥ g⊥ + f∥ g∥) + offset)), so the floats, and the rounded counts, are the same.
+        # Written out for the board's six gauges: a loop over them cost twice as much.
         noise = self._noise_rows
         i = self._noise_at
         if i >= len(noise):
             noise = self._noise_rows = self._noise_block()
             i = 0
         self._noise_at = i + 1
-        lim = GAUGE_LIMIT  # clipped as the board shows saturation
-        rows = zip(noise[i], self._normal_list, self._tangential_list, self._offset_list, strict=True)
-        return [
-            lim if (v := round(g_noise + (f_normal * g_n + f_tangential * g_t + off))) > lim else -lim if v < -lim else v
-            for g_noise, g_n, g_t, off in rows
+        z0, z1, z2, z3, z4, z5 = noise[i]
+        n0, n1, n2, n3, n4, n5 = self._normal_list
+        t0, t1, t2, t3, t4, t5 = self._tangential_list
+        o0, o1, o2, o3, o4, o5 = self._offset_list
+        fn, ft = f_normal, f_tangential
+        counts = [
+            round(z0 + (fn * n0 + ft * t0 + o0)),
+            round(z1 + (fn * n1 + ft * t1 + o1)),
+            round(z2 + (fn * n2 + ft * t2 + o2)),
+            round(z3 + (fn * n3 + ft * t3 + o3)),
+            round(z4 + (fn * n4 + ft * t4 + o4)),
+            round(z5 + (fn * n5 + ft * t5 + o5)),
         ]
+        lim = GAUGE_LIMIT  # clipped as the board shows saturation
+        if max(counts) > lim or min(counts) < -lim:
+            counts = [lim if v > lim else -lim if v < -lim else v for v in counts]
+        return counts
 
     def _noise_block(self) -> list[list[float]]:
         """The next :data:`NOISE_BLOCK` samples' gauge noise G·diag(σ)·z, one row per sample.
