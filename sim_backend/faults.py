@@ -170,7 +170,12 @@ KINDS: dict[str, FaultKind] = {
         # the heartbeat saying PRE-OPERATIONAL comes at the drive's next period (up to 20 ms later)
         # and its heartbeat says PRE-OPERATIONAL (nmt_state), first when it is due within those cycles
         FaultKind(
-            "leave-operational", "a drive leaves NMT OPERATIONAL", (NODE,), "missed_cycles", also=("nmt_state",)
+            "leave-operational",
+            "a drive leaves NMT OPERATIONAL",
+            (NODE,),
+            "missed_cycles",
+            # out of OPERATIONAL it takes no RPDO: the 0x6071 read-back may see that first
+            also=("nmt_state", "torque_ignored"),
         ),
         FaultKind(
             "drive-fault",
