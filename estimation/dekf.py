@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from estimation.params import DekfParams, as_matrix, check_blocks, check_spd
 
 _tanh = math.tanh
+_sqrt = math.sqrt  # module globals: a global look-up is cheaper than math.<name> every step
 
 
 def _health(s: tuple[float, ...], limits: tuple[float, ...]) -> str:
@@ -77,15 +78,15 @@ def _health(s: tuple[float, ...], limits: tuple[float, ...]) -> str:
         if 1.0 - p01 * p01 / (p00 * p11) < npd:
             reason = "state covariance lost positive definiteness"
         else:
-            r23 = p23 / math.sqrt(p22 * p33)
-            r24 = p24 / math.sqrt(p22 * p44)
-            r34 = p34 / math.sqrt(p33 * p44)
+            r23 = p23 / _sqrt(p22 * p33)
+            r24 = p24 / _sqrt(p22 * p44)
+            r34 = p34 / _sqrt(p33 * p44)
             if 1.0 - r23 * r23 < npd or 1.0 - r23 * r23 - r24 * r24 - r34 * r34 + 2.0 * r23 * r24 * r34 < npd:
                 reason = "state covariance lost positive definiteness"
             else:
-                r01 = t01 / math.sqrt(t00 * t11)
-                r02 = t02 / math.sqrt(t00 * t22)
-                r12 = t12 / math.sqrt(t11 * t22)
+                r01 = t01 / _sqrt(t00 * t11)
+                r02 = t02 / _sqrt(t00 * t22)
+                r12 = t12 / _sqrt(t11 * t22)
                 if (
                     1.0 - r01 * r01 < npd
                     or 1.0 - r01 * r01 - r02 * r02 - r12 * r12 + 2.0 * r01 * r02 * r12 < npd
@@ -136,8 +137,8 @@ class DualEKF:
     """
 
     __slots__ = (
-        "_cf", "_ck", "_contact", "_cp", "_cx", "_healthy", "_load", "_params", "_reason", "_s",
-        "_steps",
+        "_cf", "_ck", "_contact", "_cp", "_cx", "_healthy", "_load", "_params", "_phys", "_reason",
+        "_s", "_steps",
     )  # fmt: skip
 
     def __init__(self, params: DekfParams | None = None) -> None:
@@ -167,6 +168,7 @@ class DualEKF:
             lim.max_abs_parameter,
             -lim.pd_tolerance,
         )
+        self._phys = (lim.min_kappa, *lim.mu_range)  # divergence(): asked every cycle
         self.reset()
 
     # ------------------------------------------------------------------ lifecycle
@@ -267,9 +269,9 @@ class DualEKF:
         """
         if not self._healthy:
             return False
-        was = self._contact, self._load
+        contact, load = self._contact, self._load
         return self._commit_period(
-            self._predict(self._s, u_normal, u_tangential, f_normal_load, in_contact), *was
+            self._predict(self._s, u_normal, u_tangential, f_normal_load, in_contact), contact, load
         )
 
     def update_position(self, x_normal_meas: float, x_tangential_meas: float) -> bool:
@@ -307,12 +309,12 @@ class DualEKF:
         """
         if not self._healthy:
             return False
-        was = self._contact, self._load
+        contact, load = self._contact, self._load
         s = self._predict(self._s, u_normal, u_tangential, f_normal_meas, in_contact)
         s = self._update_position(s, x_normal_meas, x_tangential_meas)
         if self._contact:
             s = self._update_force(s, f_normal_meas)
-        return self._commit_period(s, *was)
+        return self._commit_period(s, contact, load)
 
     def period(
         self,
@@ -332,13 +334,13 @@ class DualEKF:
         Returns False after divergence."""
         if not self._healthy:
             return False
-        was = self._contact, self._load
+        contact, load = self._contact, self._load
         s = self._predict(self._s, u_normal, u_tangential, f_normal_load, in_contact)
         if x_normal_meas is not None:
             s = self._update_position(s, x_normal_meas, x_tangential_meas)
         if f_normal_meas is not None and self._contact:
             s = self._update_force(s, f_normal_meas)
-        return self._commit_period(s, *was)
+        return self._commit_period(s, contact, load)
 
     def _predict(
         self, s: tuple[float, ...], u_normal: float, u_tangential: float, f_load: float, in_contact: bool
@@ -507,20 +509,27 @@ class DualEKF:
         """Store ``s`` if it passes the health check, else freeze at the last good state."""
         reason = _health(s, self._ck)
         if reason:
-            self._healthy = False
-            self._reason = f"{reason} at step {self._steps}"
+            self._fail(reason)
             return False
         self._s = s
         return True
 
     def _commit_period(self, s: tuple[float, ...], contact: bool, load: float) -> bool:
         """:meth:`_commit` at the end of a period (counted in :attr:`steps`); on divergence the
-        last good estimate keeps the contact decision and load it was made under."""
-        if self._commit(s):
-            self._steps += 1
-            return True
-        self._contact, self._load = contact, load
-        return False
+        last good estimate keeps the contact decision and load it was made under. (The check is
+        made here rather than through :meth:`_commit`: one call less on the loop's hot path.)"""
+        reason = _health(s, self._ck)
+        if reason:
+            self._fail(reason)
+            self._contact, self._load = contact, load
+            return False
+        self._s = s
+        self._steps += 1
+        return True
+
+    def _fail(self, reason: str) -> None:
+        self._healthy = False
+        self._reason = f"{reason} at step {self._steps}"
 
     # ------------------------------------------------------------------ read-only view
     @property
@@ -539,13 +548,10 @@ class DualEKF:
         κ̂ or μ̂ left the physical range of ``params.limits`` (docs/estimation.md)."""
         if not self._healthy:
             return Divergence("numeric", self._reason)
-        lim = self._params.limits
+        min_kappa, lo, hi = self._phys
         s = self._s
-        if s[15] < lim.min_kappa:
-            return Divergence(
-                "physical", f"κ̂ = {s[15]:.6g} N/m below {lim.min_kappa:g} at step {self._steps}"
-            )
-        lo, hi = lim.mu_range
+        if s[15] < min_kappa:
+            return Divergence("physical", f"κ̂ = {s[15]:.6g} N/m below {min_kappa:g} at step {self._steps}")
         if not lo <= s[4] <= hi:
             return Divergence("physical", f"μ̂ = {s[4]:.6g} outside [{lo:g}, {hi:g}] at step {self._steps}")
         return None
@@ -630,6 +636,14 @@ class DualEKF:
         """Model f̂∥ = μ̂ |f̂⊥| s(ẋ̂∥) (0 out of contact)."""
         s = self._s
         return s[4] * abs(self.force_normal) * _tanh(s[3] * self._cp[3])
+
+    def outputs(self) -> tuple[float, float, float, float, float, float]:
+        """(x̂⊥, ẋ̂⊥, x̂∥, ẋ̂∥, f̂⊥, f̂∥) in one call: what the controller takes each cycle (the
+        same numbers as the properties of those names, without six property calls)."""
+        s = self._s
+        a, b, c, e, mu = s[0], s[1], s[2], s[3], s[4]
+        fn = s[14] + s[15] * a + s[16] * b if self._contact else 0.0
+        return a, b, c, e, fn, mu * abs(fn) * _tanh(e * self._cp[3])
 
     @property
     def p_xi_diag(self) -> tuple[float, float, float, float, float]:

@@ -57,12 +57,27 @@ class InteractionController:
     ) -> ControlOutput:
         """x, xd: estimated position/velocity (⊥, ∥); r, rd: reference; f_hat: estimated contact
         force. ``feed_forward=False`` drops ι (e.g. while the estimator is unhealthy)."""
-        ff = self.feed_forward and feed_forward
-        i_n, i_t = f_hat if ff else (0.0, 0.0)
-        p_n = -self.kp[0] * (x[0] - r[0]) - self.kd[0] * (xd[0] - rd[0])
-        p_t = -self.kp[1] * (x[1] - r[1]) - self.kd[1] * (xd[1] - rd[1])
+        return self._law(x, xd, r[0], r[1], rd[0], rd[1], f_hat, feed_forward)
+
+    def _law(
+        self,
+        x: tuple[float, float],
+        xd: tuple[float, float],
+        r_n: float,
+        r_t: float,
+        rd_n: float,
+        rd_t: float,
+        f_hat: tuple[float, float],
+        feed_forward: bool,
+    ) -> ControlOutput:
+        """The law with the reference as scalars (the loop's setpoint gives them: no tuples)."""
+        kp, kd = self.kp, self.kd
+        i_n, i_t = f_hat if self.feed_forward and feed_forward else (0.0, 0.0)
+        p_n = -kp[0] * (x[0] - r_n) - kd[0] * (xd[0] - rd_n)
+        p_t = -kp[1] * (x[1] - r_t) - kd[1] * (xd[1] - rd_t)
         un, ut = i_n + p_n, i_t + p_t
-        sn, st = saturate(un, self.m[0]), saturate(ut, self.m[1])
+        m = self.m
+        sn, st = saturate(un, m[0]), saturate(ut, m[1])
         return ControlOutput(sn, st, i_n, i_t, p_n, p_t, sn != un, st != ut)
 
     def for_setpoint(
@@ -79,13 +94,8 @@ class InteractionController:
         (``sp.force_normal`` − c ẋ̂⊥, c = ``sp.force_damping`` or KD⊥, saturated at M⊥); u∥ is
         always the law's ``out.u_tangential``; ``sp.force_limit`` saturates both lower than M,
         ``sp.feed_forward`` False drops ι."""
-        out = self(
-            x,
-            xd,
-            (sp.r_normal, sp.r_tangential),
-            (sp.rd_normal, sp.rd_tangential),
-            f_hat,
-            feed_forward and sp.feed_forward,
+        out = self._law(
+            x, xd, sp.r_normal, sp.r_tangential, sp.rd_normal, sp.rd_tangential, f_hat, feed_forward and sp.feed_forward
         )
         if sp.force_limit is not None:
             out = limited(out, sp.force_limit)

@@ -95,6 +95,7 @@ class Trial:
             )
         self.names = tuple(a.name for a in self.actions)
         self.pace = pace
+        self._period = cfg.period_s  # a property of the config: read once, used every cycle
         self.on_cycle = on_cycle
         self.status = status if status is not None and getattr(status, "isatty", lambda: False)() else None
         self.realtime_measures = realtime_measures and pace == "realtime"
@@ -126,15 +127,18 @@ class Trial:
     def run(self, max_cycles: int | None = None) -> TrialResult:
         """Run the actions to their end, a safety stop, Ctrl-C or ``max_cycles``; the robot is
         left with zero torque applied (the caller shuts the drives down)."""
-        cfg, robot, feed, ctx, ctrl = self.cfg, self.robot, self.feed, self.ctx, self.controller
+        cfg, robot, feed, ctx = self.cfg, self.robot, self.feed, self.ctx
         timeout = cfg.loop.cycle_timeout_s if self.pace == "realtime" else FLAT_OUT_TIMEOUT_S
         pacer = Pacer(cfg.period_s, self.pace, cfg.loop.spin_s)
         timer = CycleTimer(cfg.period_s, 1 << 16)
         seq = self._seq = Sequencer(self.actions)
         rows: list[tuple[float, ...]] = []
-        append = rows.append
-        on_cycle = self.on_cycle
-        stop_requested = self.stop_requested
+        # The cycle's calls, bound once: an attribute look-up each per cycle adds up at 1 kHz.
+        wait, sync, read, write = pacer.wait, robot.sync, robot.read, robot.write
+        supervise, check_estimator, estimates = self._supervise, self._check_estimator, self._estimates
+        measure, sent, setpoint, law = feed.measure, feed.sent, seq.setpoint, self.controller.for_setpoint
+        record, append, on_cycle = timer.record, rows.append, self.on_cycle
+        stop_requested, status_stream = self.stop_requested, self.status
         rt = self._realtime_on()
         status, reason = "completed", ""
         perf = time.perf_counter
@@ -145,33 +149,31 @@ class Trial:
             robot.resume_supervision()  # nobody read the bus while the trial was set up
             pacer.start()
             while True:
-                lateness = pacer.wait()
+                lateness = wait()
                 t_wake = perf()
-                robot.sync()
-                st = robot.read(t_wake + timeout)
+                sync()
+                st = read(t_wake + timeout)
                 t = st.t
-                self._supervise(st, t_wake, lateness)
-                in_contact = feed.measure(
-                    st.x_normal, st.x_tangential, st.force_normal, st.drives_fresh, st.force_fresh
-                )
+                supervise(st, lateness)
+                in_contact = measure(st.x_normal, st.x_tangential, st.force_normal, st.drives_fresh, st.force_fresh)
                 dekf = feed.dekf
-                self._check_estimator(dekf, t, st)
-                healthy, x, xd, fh, theta = self._estimates(dekf, st)
+                check_estimator(dekf, t, st)
+                healthy, x, xd, fh, theta = estimates(dekf, st)
                 try:
-                    sp = seq.setpoint(t, st, ctx)
+                    sp = setpoint(t, st, ctx)
                 except ActionError as exc:
                     self._retract_or_raise(exc, t, st)
-                    sp = seq.setpoint(t, st, ctx)  # the retract's first
+                    sp = setpoint(t, st, ctx)  # the retract's first
                 action = seq.current
-                if getattr(action, "measuring", False):  # a tap's approach, impact and retract
+                if action.measuring:  # a tap's approach, impact and retract
                     self._measure_tap(action, t, st)
-                out, un = ctrl.for_setpoint(x, xd, sp, fh, healthy)
-                u_sent = robot.write(Command(un, out.u_tangential))
-                feed.sent(u_sent.u_normal, u_sent.u_tangential)
+                out, un = law(x, xd, sp, fh, healthy)
+                u_sent = write(Command(un, out.u_tangential))
+                sent(u_sent.u_normal, u_sent.u_tangential)
                 pxi, pth, xi = dekf.p_xi_diag, dekf.p_theta_diag, dekf.xi
                 # The cycle's work ends here; what follows is the record's bookkeeping.
                 compute = perf() - t_wake
-                timer.record(lateness, compute)
+                record(lateness, compute)
                 row = make_row(
                     t, wall0 + t_wake, lateness, compute, st, st.wrench, xi, feed.origin, theta, pxi, pth,
                     fh, sp, u_sent, out, seq.index, in_contact, healthy,
@@ -182,7 +184,7 @@ class Trial:
                 n += 1
                 if stop_requested is not None and stop_requested():
                     raise KeyboardInterrupt  # a Ctrl-C/SIGTERM whose own exception was swallowed
-                if self.status is not None and t_wake >= next_status:
+                if status_stream is not None and t_wake >= next_status:
                     next_status = t_wake + 0.1
                     self._status_line(action, t, theta, dekf.mu, lateness)
                 if sp.done and not self._next_action(seq, t):
@@ -207,13 +209,13 @@ class Trial:
         return self._result(status, reason, rows, timer.summary(pacer.skipped), windows, rt)
 
     # ------------------------------------------------------------------ the cycle's steps
-    def _supervise(self, st: RobotState, t_wake: float, lateness: float) -> None:
+    def _supervise(self, st: RobotState, lateness: float) -> None:
         """The supervisor's look at this cycle's state and timing (raises SafetyStop to end the
         trial, or diverts the trial to a retract); the estimator is checked once this cycle's
         measurements are in (:meth:`_check_estimator`)."""
         try:
             self.supervisor.check(st, self.robot.lost_drives())  # on the robot's clock (HMan.clock)
-            self.supervisor.check_timing(lateness, self.cfg.period_s, st.t)
+            self.supervisor.check_timing(lateness, self._period, st.t)
         except SafetyStop as exc:
             self._retract_or_raise(exc, st.t, st)
 
@@ -280,13 +282,8 @@ class Trial:
         ctx.estimator_ok = healthy
         if healthy:
             ctx.f0_hat, ctx.kappa_hat = theta[0], theta[1]
-            return (
-                True,
-                (dekf.x_normal + self.feed.origin, dekf.x_tangential),
-                (dekf.v_normal, dekf.v_tangential),
-                (dekf.force_normal, dekf.force_tangential),
-                theta,
-            )
+            x_n, v_n, x_t, v_t, f_n, f_t = dekf.outputs()
+            return True, (x_n + self.feed.origin, x_t), (v_n, v_t), (f_n, f_t), theta
         return False, (st.x_normal, st.x_tangential), (st.v_normal, st.v_tangential), (0.0, 0.0), theta
 
     def _measure_tap(self, action: Action, t: float, st: RobotState) -> None:

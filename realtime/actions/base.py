@@ -73,6 +73,8 @@ class Action:
     """Base class: ``begin`` once, then ``step`` each cycle until ``Setpoint.done``."""
 
     name = "action"
+    #: True while the action wants the trial's restitution side channel fed (a tap measuring)
+    measuring = False
 
     def begin(self, t: float, st: RobotState, ctx: Context) -> None:
         self.t0 = t

@@ -44,7 +44,7 @@ STAGES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("bus/codecs (master)", "hman_driver.robot:HMan", ("sync", "read", "write")),
     ("estimator", "estimation.dekf:DualEKF", ("step", "period", "predict", "update_position", "update_force")),
     ("estimator", "estimation.restitution:RestitutionEstimator", ("update",)),
-    ("controller + actions", "realtime.controller:InteractionController", ("__call__",)),
+    ("controller + actions", "realtime.controller:InteractionController", ("for_setpoint", "__call__")),
     ("supervisor", "realtime.supervisor:Supervisor", ("check",)),
     ("recorder (loop side)", "recognition.recording.recorder:Recorder", ("on_cycle", "on_frame")),
 )
