@@ -6,7 +6,9 @@ turn the list into arrays afterwards."""
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -109,17 +111,50 @@ INDEX = {name: i for i, name in enumerate(COLUMNS)}
 
 
 def to_array(rows: list[tuple[float, ...]]) -> np.ndarray:
-    """Rows → (n, len(COLUMNS)) float array."""
+    """Rows → (n, len(COLUMNS)) float array. ``np.fromiter`` over the flattened rows: numpy's
+    nested-sequence path (``np.asarray(rows)``) took ~0.1 s for a 30 s trial, ~3 µs per cycle."""
+    width = len(COLUMNS)
     if not rows:
-        return np.zeros((0, len(COLUMNS)))
-    return np.asarray(rows, dtype=float)
+        return np.zeros((0, width))
+    if any(len(r) != width for r in (rows[0], rows[-1])):
+        raise ValueError(f"record rows have {len(rows[0])} values, expected {width} (COLUMNS)")
+    flat = np.fromiter(chain.from_iterable(rows), dtype=float, count=width * len(rows))
+    return flat.reshape(len(rows), width)
+
+
+class Rows:
+    """The loop's record as it runs: every row packed as native doubles into one ``bytearray``
+    (8 bytes a value; a list of the row tuples kept 1.7 million float objects alive for a 30 s
+    trial, whose allocation, conversion to numpy and freeing cost ~5 µs per cycle; packing a row
+    is ~0.7 µs, a third of ``array('d').extend``), and the last row as built."""
+
+    __slots__ = ("_flat", "_pack", "last")
+
+    def __init__(self) -> None:
+        self._flat = bytearray()
+        self._pack = struct.Struct(f"={len(COLUMNS)}d").pack
+        self.last: tuple[float, ...] | None = None
+
+    def append(self, row: tuple[float, ...]) -> None:
+        self._flat += self._pack(*row)
+        self.last = row
+
+    def __len__(self) -> int:
+        return len(self._flat) // (8 * len(COLUMNS))
+
+    def to_array(self) -> np.ndarray:
+        """The rows as a (n, len(COLUMNS)) array sharing the buffer (no copy; no append after)."""
+        return np.frombuffer(self._flat, dtype=np.float64).reshape(-1, len(COLUMNS))
 
 
 class Series:
     """Column access by name over the recorded rows: ``series["kappa"]``."""
 
-    def __init__(self, rows: list[tuple[float, ...]] | np.ndarray) -> None:
-        self.data = rows if isinstance(rows, np.ndarray) else to_array(rows)
+    def __init__(self, rows: list[tuple[float, ...]] | np.ndarray | Rows) -> None:
+        if isinstance(rows, Rows):
+            self.data = rows.to_array()
+        else:
+            self.data = rows if isinstance(rows, np.ndarray) else to_array(rows)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[:, INDEX[name]]

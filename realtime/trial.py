@@ -35,7 +35,7 @@ from .actions.sequencer import Sequencer
 from .clock import Pace, Pacer
 from .controller import InteractionController
 from .feed import EstimatorFeed, dekf_params, rebase, reopens_friction
-from .record import INDEX, Series, make_row
+from .record import INDEX, Rows, Series, make_row
 from .stats import CycleTimer, TimingSummary
 from .supervisor import QUICK_STOP, RETRACT, SafetyStop, Supervisor, bus_failed
 
@@ -132,7 +132,7 @@ class Trial:
         pacer = Pacer(cfg.period_s, self.pace, cfg.loop.spin_s)
         timer = CycleTimer(cfg.period_s, 1 << 16)
         seq = self._seq = Sequencer(self.actions)
-        rows: list[tuple[float, ...]] = []
+        rows = Rows()
         # The cycle's calls, bound once: an attribute look-up each per cycle adds up at 1 kHz.
         wait, sync, read, write = pacer.wait, robot.sync, robot.read, robot.write
         supervise, check_estimator, estimates = self._supervise, self._check_estimator, self._estimates
@@ -196,16 +196,16 @@ class Trial:
             if isinstance(exc, can.CanError):  # bus-off, ENOBUFS on send: a stop, never a traceback
                 exc = bus_failed(exc)
             status, reason = "aborted", self._stopped(exc)
-            ctx.event(rows[-1][0] if rows else 0.0, "supervisor", reason)
+            ctx.event(_t_last(rows, 0.0), "supervisor", reason)
         except KeyboardInterrupt:
             status, reason = "aborted", self._stopped(None)
-            ctx.event(rows[-1][0] if rows else 0.0, "supervisor", reason)
+            ctx.event(_t_last(rows, 0.0), "supervisor", reason)
         finally:
             self._release(rt)
         if self.retract is not None and status == "completed":  # the retract came through
             status, reason = "aborted", self.retract.why
-            ctx.event(rows[-1][0] if rows else 0.0, "supervisor", f"retract done: {self._retract_outcome(rows)}")
-        windows = seq.close(rows[-1][0] if rows else None)
+            ctx.event(_t_last(rows, 0.0), "supervisor", f"retract done: {self._retract_outcome(rows)}")
+        windows = seq.close(_t_last(rows, None))
         return self._result(status, reason, rows, timer.summary(pacer.skipped), windows, rt)
 
     # ------------------------------------------------------------------ the cycle's steps
@@ -258,12 +258,13 @@ class Trial:
         self.reaction = f"{RETRACT}→{QUICK_STOP}"
         return f"{self.retract.why}; the retract failed: {what}"
 
-    def _retract_outcome(self, rows: list[tuple[float, ...]]) -> str:
+    def _retract_outcome(self, rows: Rows) -> str:
         """How far the retract went and with what force, from the record of its last cycle."""
         r = self.retract
         assert r is not None
         i_x, i_f = INDEX["x_n"], INDEX["f_n"]
-        last = rows[-1]
+        last = rows.last
+        assert last is not None
         return (
             f"x⊥ {r.x_start:.4f} → {last[i_x]:.4f} m (moved {r.x_start - last[i_x]:.4f} m), "
             f"f⊥ = {last[i_f]:.3f} N, {last[0] - r.t0:.3f} s"
@@ -308,7 +309,9 @@ class Trial:
             return rtsetup.apply(
                 self.cfg.loop.realtime_priority, self.cfg.loop.cpu, self.cfg.loop.lock_memory
             )
-        rtsetup.pause_gc()  # flat out too: a gen-2 pass over the records stalls the loop
+        # here too (a gen-2 pass over the records stalls the loop), but without the ~40 ms
+        # collection first: nothing here keeps a deadline, and resume_gc hands it all back
+        rtsetup.pause_gc(collect=False)
         return None
 
     def _release(self, rt: rtsetup.RtReport | None) -> None:
@@ -328,7 +331,7 @@ class Trial:
         self,
         status: str,
         reason: str,
-        rows: list[tuple[float, ...]],
+        rows: Rows,
         timing: TimingSummary,
         windows: dict[str, tuple[float, float]],
         rt: rtsetup.RtReport | None,
@@ -357,6 +360,11 @@ class Trial:
         )
         self.status.write(line)
         self.status.flush()
+
+
+def _t_last(rows: Rows, default: float | None) -> float | None:
+    """The robot time of the last recorded cycle (``default`` if none was)."""
+    return rows.last[0] if rows.last is not None else default
 
 
 def summarize(result: TrialResult) -> dict[str, float]:
