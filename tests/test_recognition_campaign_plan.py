@@ -56,3 +56,26 @@ def test_an_interrupted_trial_stops_an_in_process_campaign(tmp_path: Path) -> No
     summary = campaign.run_campaign(campaign.plan(tmp_path, ["steel"], 3), interrupted)
     assert summary.interrupted and len(summary.outcomes) == 1
     assert "2 not run (stopped)" in summary.lines()[0]
+
+
+def test_a_worker_loads_a_trials_config_once_and_again_when_its_file_changes(tmp_path: Path) -> None:
+    import os
+    import shutil
+
+    from hman_driver.config import default_config_path
+    from realtime.cli import campaign_cmd
+
+    cfg_file = tmp_path / "hman.yaml"
+    shutil.copy(default_config_path(), cfg_file)
+    # the shipped config names its EDS relative to itself
+    shutil.copy(default_config_path().parent / "drive.eds", tmp_path / "drive.eds")
+    spec = TrialSpec("sponge", 0, 1, tmp_path / "t.mcap", indentation_s=3.0, config=str(cfg_file))
+    first = campaign_cmd.trial_config(campaign_cmd.run_args(spec.run_argv()))
+    again = campaign_cmd.trial_config(campaign_cmd.run_args(spec.run_argv()))
+    assert again is first and first.actions.indentation.duration_s == 3.0
+    other = TrialSpec("sponge", 0, 1, tmp_path / "t.mcap", indentation_s=4.0, config=str(cfg_file))
+    assert campaign_cmd.trial_config(campaign_cmd.run_args(other.run_argv())).actions.indentation.duration_s == 4.0
+    st = cfg_file.stat()
+    os.utime(cfg_file, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # the file edited mid-campaign
+    reloaded = campaign_cmd.trial_config(campaign_cmd.run_args(spec.run_argv()))
+    assert reloaded is not first and reloaded == first

@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from hman_driver.config import ConfigError, default_objects_path, load_objects
+from hman_driver.config import (
+    ConfigError,
+    HManConfig,
+    default_config_path,
+    default_objects_path,
+    load_objects,
+)
 
 from .. import campaign
 from ..campaign import TrialOutcome, TrialSpec
@@ -71,6 +78,30 @@ def run_args(argv: Sequence[str]) -> argparse.Namespace:
     return p.parse_args(["run", *argv])
 
 
+#: A worker's loaded configs, by what they were loaded from (:func:`trial_config`).
+_CONFIGS: dict[tuple[object, ...], HManConfig] = {}
+_MAX_CONFIGS = 8
+
+
+def trial_config(args: argparse.Namespace) -> HManConfig:
+    """The config of a trial's ``hman run`` arguments, loaded once per worker process: every
+    trial of a campaign gives the same files and overrides, and loading them (YAML, bounds, the
+    EDS and object checks) cost ~50 ms of CPU per trial. The config is frozen dataclasses, so
+    trials sharing one cannot affect each other; a file changed on disk (mtime) is loaded anew."""
+    overrides = run_cmd.overrides_from(args)
+    files = [Path(args.config) if args.config else default_config_path(), default_objects_path()]
+    files += [Path(f) for f in getattr(args, "config_overlay", None) or ()]
+    stamps = tuple((str(f), os.stat(f).st_mtime_ns if f.is_file() else None) for f in files)
+    key = (repr(overrides), args.object, getattr(args, "interface", None), getattr(args, "channel", None), stamps)
+    cfg = _CONFIGS.get(key)
+    if cfg is None:
+        cfg = load(args, overrides)
+        if len(_CONFIGS) >= _MAX_CONFIGS:
+            _CONFIGS.clear()
+        _CONFIGS[key] = cfg
+    return cfg
+
+
 @contextlib.contextmanager
 def argv_as(argv: list[str]) -> Iterator[None]:
     """The recording's ``command`` metadata names the ``hman run`` that reproduces the trial."""
@@ -94,7 +125,7 @@ def run_one(spec: TrialSpec, argv: list[str] | None = None) -> TrialOutcome:
     args = run_args(argv)
     try:
         actions = run_cmd.parse_actions(args.actions)
-        cfg = load(args, run_cmd.overrides_from(args))
+        cfg = trial_config(args)
         with argv_as(["hman", "run", *argv]):
             done = run_cmd.run_trial(args, cfg, actions, status=None, say=None)
     except (run_cmd.RunError, ConfigError, ValueError, OSError) as exc:
