@@ -122,29 +122,45 @@ def to_array(rows: list[tuple[float, ...]]) -> np.ndarray:
     return flat.reshape(len(rows), width)
 
 
+#: rows per block of :class:`Rows` (480 kB each): the record grows a block at a time, never by
+#: reallocating (and copying) what is already there in the middle of a trial
+ROWS_PER_BLOCK = 1024
+
+
 class Rows:
-    """The loop's record as it runs: every row packed as native doubles into one ``bytearray``
+    """The loop's record as it runs: every row packed as native doubles into preallocated blocks
     (8 bytes a value; a list of the row tuples kept 1.7 million float objects alive for a 30 s
     trial, whose allocation, conversion to numpy and freeing cost ~5 µs per cycle; packing a row
-    is ~0.7 µs, a third of ``array('d').extend``), and the last row as built."""
+    costs ~0.8 µs), and the last row as built."""
 
-    __slots__ = ("_flat", "_pack", "last")
+    __slots__ = ("_block_bytes", "_blocks", "_off", "_pack_into", "_row_bytes", "last")
 
     def __init__(self) -> None:
-        self._flat = bytearray()
-        self._pack = struct.Struct(f"={len(COLUMNS)}d").pack
+        packer = struct.Struct(f"={len(COLUMNS)}d")
+        self._pack_into = packer.pack_into
+        self._row_bytes = packer.size
+        self._block_bytes = ROWS_PER_BLOCK * packer.size
+        self._blocks = [bytearray(self._block_bytes)]
+        self._off = 0  # bytes used in the last block
         self.last: tuple[float, ...] | None = None
 
     def append(self, row: tuple[float, ...]) -> None:
-        self._flat += self._pack(*row)
+        off = self._off
+        if off == self._block_bytes:
+            self._blocks.append(bytearray(self._block_bytes))
+            off = 0
+        self._pack_into(self._blocks[-1], off, *row)
+        self._off = off + self._row_bytes
         self.last = row
 
     def __len__(self) -> int:
-        return len(self._flat) // (8 * len(COLUMNS))
+        return (len(self._blocks) - 1) * ROWS_PER_BLOCK + self._off // self._row_bytes
 
     def to_array(self) -> np.ndarray:
-        """The rows as a (n, len(COLUMNS)) array sharing the buffer (no copy; no append after)."""
-        return np.frombuffer(self._flat, dtype=np.float64).reshape(-1, len(COLUMNS))
+        """The rows as a (n, len(COLUMNS)) float array (one copy out of the blocks)."""
+        n = len(self)
+        flat = np.concatenate([np.frombuffer(b, dtype=np.float64) for b in self._blocks])
+        return flat[: n * len(COLUMNS)].reshape(n, len(COLUMNS))
 
 
 class Series:

@@ -22,7 +22,7 @@ from hman_driver.config import load_config
 from hman_driver.robot import HMan
 from hman_driver.transport import open_bus
 from realtime.actions.indentation import force_frequency
-from realtime.record import COLUMNS
+from realtime.record import COLUMNS, ROWS_PER_BLOCK, Rows, Series, to_array
 from realtime.trial import Trial, TrialResult
 from sim_backend import Emulator
 from sim_backend.physics import SurfaceParams
@@ -309,3 +309,19 @@ def test_a_stop_request_whose_interrupt_was_swallowed_still_stops_the_trial() ->
         assert (res.status, res.reason) == ("aborted", "interrupted (Ctrl-C)")
         assert len(res.series) == 2000
         assert [d.torque_command_nm for d in emu.drives] == [0.0, 0.0]
+
+
+def test_the_packed_record_holds_exactly_the_rows_the_loop_built() -> None:
+    n, count = len(COLUMNS), 2 * ROWS_PER_BLOCK + 3  # three blocks, the last one partly filled
+    built = [tuple(float(100 * i + j) for j in range(n)) for i in range(count)]
+    built[1] = (-0.0, float("nan"), float("inf"), 1e-310, *built[1][4:])  # sign, NaN, inf, subnormal
+    rows = Rows()
+    assert rows.last is None and len(rows) == 0 and Series(rows).data.shape == (0, n)
+    for r in built:
+        rows.append(r)
+    data = Series(rows).data
+    assert len(rows) == count and rows.last is built[-1] and data.shape == (count, n)
+    assert data.tobytes() == b"".join(np.array(r, dtype=np.float64).tobytes() for r in built)  # bit for bit
+    assert np.array_equal(to_array(built), data, equal_nan=True)
+    with pytest.raises(ValueError, match="expected"):
+        to_array([built[0][:-1]])
