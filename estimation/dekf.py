@@ -64,9 +64,10 @@ def _health(s: tuple[float, ...], limits: tuple[float, ...]) -> str:
         or t00 > lvar or t11 > lvar or t22 > lvar
     ):  # fmt: skip
         reason = "covariance blow-up"
-    elif (
-        abs(a) > lx or abs(c) > lx or abs(b) > lv or abs(e) > lv
-        or abs(mu) > lpar or abs(f0) > lpar or abs(k) > lpar or abs(dd) > lpar
+    elif not (
+        # |v| ≤ limit as two comparisons (all finite here): no abs() call per value
+        -lx <= a <= lx and -lx <= c <= lx and -lv <= b <= lv and -lv <= e <= lv
+        and -lpar <= mu <= lpar and -lpar <= f0 <= lpar and -lpar <= k <= lpar and -lpar <= dd <= lpar
     ):  # fmt: skip
         reason = "state outside divergence limits"
     elif p00 <= 0.0 or p11 <= 0.0 or p22 <= 0.0 or p33 <= 0.0 or p44 <= 0.0:

@@ -610,3 +610,13 @@ def test_divergence_reports_numeric_faults_and_unphysical_parameters() -> None:
     assert not f.step(0.0, 0.0, math.nan, 0.0, 1.0)
     d = f.divergence()
     assert d is not None and d.kind == "numeric" and d.reason == f.fault_reason != ""
+
+
+@pytest.mark.parametrize("in_contact", [True, False])
+def test_outputs_are_the_properties_in_one_call(in_contact: bool) -> None:
+    f = DualEKF(DekfParams())
+    for k in range(50):  # pressing and sliding, so every output is non-zero in contact
+        f.period(2.0, 0.5, 1.5, in_contact, 1e-4 * k, 2e-5 * k, 1.5 + 0.01 * k)
+    props = (f.x_normal, f.v_normal, f.x_tangential, f.v_tangential, f.force_normal, f.force_tangential)
+    assert f.outputs() == props
+    assert (props[4] != 0.0) is in_contact and (props[5] != 0.0) is in_contact
