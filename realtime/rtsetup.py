@@ -72,16 +72,12 @@ def apply(priority: int = 80, cpu: int | None = None, lock_memory: bool = True) 
     return rep
 
 
-def pause_gc(collect: bool = True) -> None:
-    """Collect now (``collect``), freeze what exists (never scanned again) and stop automatic
-    collections.
+def pause_gc() -> None:
+    """Collect now, freeze what exists (never scanned again) and stop automatic collections.
 
     A trial's per-cycle records grow to millions of objects; a generation-2 pass over them costs
-    tens of milliseconds, long enough to miss heartbeats even when running flat out. Without the
-    collection any garbage of the set-up is frozen with the rest and collected after
-    :func:`resume_gc`; a flat-out trial has no deadline to keep, and skips the ~40 ms pass."""
-    if collect:
-        gc.collect()
+    tens of milliseconds, long enough to miss heartbeats even when running flat out."""
+    gc.collect()
     gc.freeze()
     gc.disable()
 

@@ -309,9 +309,7 @@ class Trial:
             return rtsetup.apply(
                 self.cfg.loop.realtime_priority, self.cfg.loop.cpu, self.cfg.loop.lock_memory
             )
-        # here too (a gen-2 pass over the records stalls the loop), but without the ~40 ms
-        # collection first: nothing here keeps a deadline, and resume_gc hands it all back
-        rtsetup.pause_gc(collect=False)
+        rtsetup.pause_gc()  # flat out too: a gen-2 pass over the records stalls the loop
         return None
 
     def _release(self, rt: rtsetup.RtReport | None) -> None:
