@@ -52,6 +52,7 @@ from .drive_eds import (
     find,
     plan_configuration,
     rated_current_object,
+    shared_od,
 )
 from .drive_errors import DriveConfigError, DriveError, DriveFaultError, DriveTimeoutError
 from .emcy import EMCY_BASE, Emcy, decode_emcy, emcy_text
@@ -138,7 +139,7 @@ class Cia402Drive:
             eds_path = resolve(None, drives_cfg.eds_file_for(node_cfg))
         self.eds_path = Path(eds_path)
         self.torque = drives_cfg.torque_for(node_cfg)
-        self.node = canopen.RemoteNode(self.node_id, str(eds_path))
+        self.node = canopen.RemoteNode(self.node_id, shared_od(eds_path, self.node_id))
         self.node.sdo.RESPONSE_TIMEOUT = drives_cfg.sdo_timeout_s
         network.add_node(self.node)
         self._pdos: tuple[ConfiguredPdo, ...] = ()

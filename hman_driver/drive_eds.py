@@ -10,9 +10,10 @@ becomes a :class:`Skipped` line saying what is used instead. Only the EDS is con
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
-from canopen.objectdictionary import ObjectDictionary, ODVariable
+from canopen.objectdictionary import ObjectDictionary, ODVariable, import_od
 
 from .config import DrivesConfig, PdoConfig, TorqueScaling
 
@@ -55,6 +56,31 @@ class Skipped:
 
 class EdsRefusal(ValueError):
     """The EDS lacks what the stack needs; ``str()`` names each object and its purpose."""
+
+
+#: :func:`shared_od`'s dictionaries, by (file, mtime, node id); a few drives' worth
+_ODS: dict[tuple[str, int, int], ObjectDictionary] = {}
+_MAX_ODS = 8
+
+
+def shared_od(path: str | os.PathLike[str], node_id: int) -> ObjectDictionary:
+    """Node ``node_id``'s object dictionary from the EDS at ``path``, parsed once per process and
+    version of the file (its mtime), as canopen's ``import_od`` gives it. A campaign trial builds
+    four nodes (the master's two ``RemoteNode`` and the emulator's two ``LocalNode``), and parsing
+    the EDS cost ~8 ms of CPU each. Nothing writes to an object dictionary (canopen keeps a local
+    node's values in its own ``data_store``, a remote one's on the drive), so nodes and trials
+    sharing one cannot affect each other. A file that does not parse raises as ``import_od``."""
+    p = os.fspath(path)
+    try:
+        key = (p, os.stat(p).st_mtime_ns, node_id)
+    except OSError:
+        return import_od(p, node_id)  # canopen's own error for a missing file
+    od = _ODS.get(key)
+    if od is None:
+        if len(_ODS) >= _MAX_ODS:
+            _ODS.clear()
+        od = _ODS[key] = import_od(p, node_id)
+    return od
 
 
 def find(od: ObjectDictionary, index: int, subindex: int = 0) -> ODVariable | None:

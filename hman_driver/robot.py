@@ -139,6 +139,13 @@ def _rpdo_packer(codec: PdoCodec) -> RpdoPacker:
     return lambda pm, cw: pack(*[{"target_torque": pm, "controlword": cw}[n] for n in names])
 
 
+#: How long the set-up notifier's thread waits in ``recv`` before it looks whether it was
+#: stopped: each stop (twice a trial: :meth:`HMan.begin_cyclic`, :meth:`HMan.shutdown`) joins it
+#: after at most this long. A frame wakes it at once whatever this is; 50 ms cost a campaign
+#: trial ~60 ms of wall time in joins (the thread only runs during set-up and shut-down).
+NOTIFIER_TIMEOUT_S = 0.005
+
+
 class HMan:
     """The HMan robot (or its emulator) on a CAN bus."""
 
@@ -310,7 +317,7 @@ class HMan:
 
     def _start_notifier(self) -> None:
         if self.network.notifier is None:
-            self.network.notifier = can.Notifier(self.bus, self.network.listeners, 0.05)
+            self.network.notifier = can.Notifier(self.bus, self.network.listeners, NOTIFIER_TIMEOUT_S)
 
     def _stop_notifier(self) -> None:
         if self.network.notifier is not None:

@@ -21,7 +21,7 @@ import canopen
 import numpy as np
 
 from hman_driver.codecs.netft import sensor_ids
-from hman_driver.config import HManConfig, ObjectConfig, load_config, load_objects, resolve
+from hman_driver.config import HManConfig, ObjectConfig, load_config, resolve, shared_objects
 from hman_driver.kinematics import HManKinematics
 
 from .nodes.drive import EmulatedDrive
@@ -155,7 +155,7 @@ class Emulator:
         if obj is None or isinstance(obj, SurfaceParams):
             return obj
         if isinstance(obj, str):
-            library = load_objects()
+            library = shared_objects()
             if obj not in library.objects:
                 from hman_driver.config import default_objects_path  # the library in use, by name
 

@@ -99,6 +99,27 @@ def load_objects(path: str | Path | None = None) -> ObjectLibrary:
     return load_dataclass(ObjectLibrary, path, data)
 
 
+#: :func:`shared_objects`' libraries, by (file, mtime)
+_OBJECTS: dict[tuple[str, int], ObjectLibrary] = {}
+
+
+def shared_objects(path: str | Path | None = None) -> ObjectLibrary:
+    """:func:`load_objects`, parsed once per process and version of the file (its mtime): the
+    built-in emulator of every campaign trial reads the library, and parsing the YAML cost
+    ~20 ms of CPU per trial. Frozen dataclasses, only read: trials sharing it cannot affect
+    each other; an edited file is loaded anew."""
+    p = Path(path) if path is not None else default_objects_path()
+    try:
+        key = (str(p), p.stat().st_mtime_ns)
+    except OSError:
+        return load_objects(p)  # its own error, naming the file
+    lib = _OBJECTS.get(key)
+    if lib is None:
+        _OBJECTS.clear()
+        lib = _OBJECTS[key] = load_objects(p)
+    return lib
+
+
 def load_scenario(path: str | Path) -> tuple[ScenarioConfig, HManConfig]:
     """A scenario file and the stack config it implies (``config/hman.yaml`` + its overrides).
 
@@ -149,5 +170,6 @@ __all__ = [
     "load_objects",
     "load_scenario",
     "resolve",
+    "shared_objects",
     "to_plain",
 ]

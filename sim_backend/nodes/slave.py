@@ -29,7 +29,7 @@ from canopen.nmt import NmtSlave
 from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable
 from canopen.sdo import SdoAbortedError, SdoServer
 
-from hman_driver.drive_eds import find
+from hman_driver.drive_eds import find, shared_od
 
 # SDO abort codes (CiA 301 table 22), chosen as CANopenNode does for the same conditions.
 ABORT_READ_ONLY = 0x06010002
@@ -108,7 +108,7 @@ class SlaveNode(LocalNode):
         sdo_allowed: Callable[[], bool],
     ) -> None:
         self._make_nmt = make_nmt
-        super().__init__(node_id, eds)
+        super().__init__(node_id, shared_od(eds, node_id))
         self.sdo = _GatedSdoServer(self, sdo_allowed)
         # Registered before the drive's callbacks: a sub-index the EDS lacks never reaches them.
         # (LocalNode's own 0x1017 hook, registered earlier, is the drive's NMT slave's no-op.)
