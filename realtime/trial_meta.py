@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import json
 import platform
 import subprocess
@@ -18,8 +19,11 @@ from recognition.recording import FORMAT_VERSION, RESOLVED_CONFIG
 REPO = Path(__file__).resolve().parents[1]
 
 
+@functools.cache
 def software_version() -> str:
-    """``git describe --always --dirty`` of the checkout, else the installed package version."""
+    """``git describe --always --dirty`` of the checkout, else the installed package version.
+    Asked once per process: the code a process runs is what it imported at its start, and the
+    ``git`` child cost every campaign trial ~8 ms of wall time (a fork of the worker)."""
     try:
         out = subprocess.run(
             ["git", "-C", str(REPO), "describe", "--always", "--dirty"],

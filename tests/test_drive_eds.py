@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import canopen
 import pytest
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable, datatypes
@@ -92,3 +94,22 @@ def test_modes_and_encoder(od):
     assert enc[1].data_type == enc[2].data_type == datatypes.UNSIGNED32
     assert enc[1].default == DrivesConfig().encoder_increments_per_rev and enc[2].default == 1
     assert od[0x6076].default == round(DrivesConfig().rated_torque_nm * 1000)  # mN·m
+
+
+def test_shared_od_is_parsed_once_per_file_version_and_node(tmp_path):
+    """drive_eds.shared_od: one parse per (file, mtime, node id); $NODEID stays per node; an
+    edited file is parsed anew (CiA 306: RPDO1's COB-ID default $NODEID+0x200)."""
+    import os
+
+    from hman_driver.drive_eds import shared_od
+
+    eds = tmp_path / "drive.eds"
+    eds.write_bytes(Path(EDS).read_bytes())
+    a = shared_od(eds, 1)
+    assert shared_od(eds, 1) is a
+    b = shared_od(eds, 2)
+    assert b is not a
+    assert a[0x1400][1].default == 0x201 and b[0x1400][1].default == 0x202
+    st = os.stat(eds)
+    os.utime(eds, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+    assert shared_od(eds, 1) is not a
