@@ -35,6 +35,7 @@ class HeartbeatMonitor:
     __slots__ = (
         "_boots",
         "_by_cob",
+        "_due",
         "_last",
         "_listen_from",
         "_start",
@@ -61,11 +62,17 @@ class HeartbeatMonitor:
         self._boots: dict[int, int] = dict.fromkeys(self.node_ids, 0)
         self._start: float | None = None
         self._listen_from = -math.inf
+        # A lower bound of every node's reference time (last heartbeat, start or resume): while
+        # ``now - _due <= timeout_s`` nobody can be overdue and check() compares one float (the
+        # loop calls it every cycle). Stale only downwards (feed and resume raise the references);
+        # -inf: work it out at the next check.
+        self._due = -math.inf
         self.malformed = 0  # heartbeat frames of watched nodes without a state byte
 
     def start(self, now: float) -> None:
         """Start supervision: a node never heard from is lost ``timeout_s`` after ``now``."""
         self._start = now
+        self._due = -math.inf  # a never-heard node's reference moved, maybe back
 
     def resume(self, now: float) -> None:
         """The master was not reading the bus until ``now`` (between set-up and a trial, say):
@@ -89,21 +96,31 @@ class HeartbeatMonitor:
             self._state[node] = state
             self.codes = tuple(self._state[n] for n in self.node_ids)
         self._last[node] = t
+        if t < self._due:  # a time before the bound (another clock): keep it a lower bound
+            self._due = t
         return True
 
     def check(self, now: float) -> list[int]:
         """Node ids lost at ``now``: silent for more than ``timeout_s``, or never heard from within
         ``timeout_s`` of :meth:`start` (the first call starts supervision if ``start`` was not)."""
+        limit = self.timeout_s
+        if now - self._due <= limit:  # every reference is at or after _due: nobody is overdue
+            return []
         start = self._start
         if start is None:
             self._start = start = now
-        limit = self.timeout_s
         listen = self._listen_from
         lost = []
+        due = math.inf
         for node, last in self._last.items():
             ref = start if last is None else last
-            if now - (ref if ref > listen else listen) > limit:
+            if ref < listen:
+                ref = listen
+            if ref < due:
+                due = ref
+            if now - ref > limit:
                 lost.append(node)
+        self._due = due
         return lost
 
     def state_code(self, node_id: int) -> int | None:

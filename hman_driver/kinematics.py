@@ -41,23 +41,20 @@ class HManKinematics:
             tuple(float(n.motor_sign * n.torque_sign) for n in drives.nodes) if drives else (1.0, 1.0)
         )
 
-    # carriage (px, py) ↔ finger (⊥, ∥); the config puts ⊥ and ∥ on different carriage axes
-    # (KinematicsConfig), so one is x and the other y: a branch, no temporary list (1 kHz, 6 calls)
-    def _to_finger(self, px: float, py: float) -> tuple[float, float]:
-        if self._n_idx == 0:
-            return self._n_sign * px, self._t_sign * py
-        return self._n_sign * py, self._t_sign * px
-
-    def _to_carriage(self, normal: float, tangential: float) -> tuple[float, float]:
-        if self._n_idx == 0:
-            return self._n_sign * normal, self._t_sign * tangential
-        return self._t_sign * tangential, self._n_sign * normal
-
+    # carriage (px, py) ↔ finger (⊥, ∥): the config puts ⊥ and ∥ on different carriage axes
+    # (KinematicsConfig), so one is x and the other y. Each map below is one Python frame (a
+    # branch on the axis, written out in both): at 1 kHz they run four times a cycle, and a
+    # helper call each cost as much as the arithmetic. The operations and their order are those
+    # of p = J q and its sign flips, so the floats are the same bits (−0.0 included).
     def forward(self, q1: float, q2: float) -> tuple[float, float]:
         """Motor angles (rad, as the drives report them) → finger position (x⊥, x∥) in m.
         Also maps motor velocities to finger velocities."""
-        q1, q2 = self.signs[0] * q1, self.signs[1] * q2
-        return self._to_finger(self.half_r * (q1 + q2), self.half_r * (q1 - q2))
+        s1, s2 = self.signs
+        q1, q2 = s1 * q1, s2 * q2
+        h = self.half_r
+        if self._n_idx == 0:  # ⊥ along x: px = h (q1 + q2), py = h (q1 − q2)
+            return self._n_sign * (h * (q1 + q2)), self._t_sign * (h * (q1 - q2))
+        return self._n_sign * (h * (q1 - q2)), self._t_sign * (h * (q1 + q2))
 
     def inverse(self, normal: float, tangential: float) -> tuple[float, float]:
         """Finger position (m) → motor angles (rad, drive direction)."""
@@ -67,11 +64,24 @@ class HManKinematics:
 
     def forces_to_torques(self, normal: float, tangential: float) -> tuple[float, float]:
         """Finger-frame force on the end effector (N) → motor torques (N·m, drive direction): τ = Jᵀ F."""
-        fx, fy = self._to_carriage(normal, tangential)
-        t1, t2 = self.half_r * (fx + fy), self.half_r * (fx - fy)
-        return self.torque_signs[0] * t1, self.torque_signs[1] * t2
+        if self._n_idx == 0:
+            fx, fy = self._n_sign * normal, self._t_sign * tangential
+        else:
+            fx, fy = self._t_sign * tangential, self._n_sign * normal
+        h = self.half_r
+        s1, s2 = self.torque_signs
+        return s1 * (h * (fx + fy)), s2 * (h * (fx - fy))
 
     def torques_to_forces(self, tau1: float, tau2: float) -> tuple[float, float]:
         """Motor torques (N·m, drive direction) → finger-frame force (N): F = J⁻ᵀ τ."""
-        t1, t2 = self.torque_signs[0] * tau1, self.torque_signs[1] * tau2
-        return self._to_finger((t1 + t2) / self.r, (t1 - t2) / self.r)
+        s1, s2 = self.torque_signs
+        t1, t2 = s1 * tau1, s2 * tau2
+        r = self.r
+        if self._n_idx == 0:  # Fx = (τ1 + τ2) / r, Fy = (τ1 − τ2) / r
+            return self._n_sign * ((t1 + t2) / r), self._t_sign * ((t1 - t2) / r)
+        return self._n_sign * ((t1 - t2) / r), self._t_sign * ((t1 + t2) / r)
+
+    def _to_carriage(self, normal: float, tangential: float) -> tuple[float, float]:
+        if self._n_idx == 0:
+            return self._n_sign * normal, self._t_sign * tangential
+        return self._t_sign * tangential, self._n_sign * normal

@@ -75,18 +75,24 @@ class RobotState:
     sensor_fault: str = ""  # this cycle's sample has a critical status bit or a saturated gauge
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class Command:
     """Force the motors apply to the end effector, finger frame (N)."""
 
     u_normal: float = 0.0
     u_tangential: float = 0.0
 
+    def __init__(self, u_normal: float = 0.0, u_tangential: float = 0.0) -> None:
+        # Not the frozen dataclass's generated __init__, which goes through object.__setattr__
+        # (a Python-level call each): the slots' own setters are C calls. The loop builds one
+        # Command a cycle (0.43 → ~0.3 µs); frozen as before (assignment raises).
+        _set_u_normal(self, u_normal)
+        _set_u_tangential(self, u_tangential)
+
 
 def _applied(u_normal: float, u_tangential: float) -> Command:
-    """``Command(u_normal, u_tangential)`` for :meth:`HMan.write`'s return, once a cycle: the
-    frozen dataclass's generated ``__init__`` (a Python frame calling ``object.__setattr__``
-    twice) cost more than the rest of the conversion back; its slots' own setters are C calls."""
+    """``Command(u_normal, u_tangential)`` for :meth:`HMan.write`'s return, once a cycle, without
+    even the ``__init__`` frame."""
     cmd = _new_object(Command)
     _set_u_normal(cmd, u_normal)
     _set_u_tangential(cmd, u_tangential)
@@ -416,10 +422,13 @@ class HMan:
         got = self._got
         recv = self.bus.recv
         handle = self._handle
+        dispatch = self._dispatch.get
+        hook = self.frame_hook
         stats = self.stats
         clock = time.perf_counter
         now = clock()
         t_last = now
+        n_rx = 0
         while True:
             if self._wrench is not None and want <= got:
                 # Complete. Also take what else is already queued (heartbeats, EMCY, event
@@ -436,7 +445,18 @@ class HMan:
             if msg is None:
                 break
             t_last = now
-            handle(msg, now)
+            # The cycle's own frames straight to their handler, as _handle would (its call cost
+            # ~0.1 µs a frame, four a cycle); error frames, remote, 29-bit and unknown ids, the
+            # ones _handle counts or reports, go through it.
+            cid = msg.arbitration_id
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or (h := dispatch(cid)) is None:
+                handle(msg, now)
+                continue
+            n_rx += 1
+            if hook is not None:  # a copy: the hook may keep it, the frame's buffer is not ours
+                hook(msg.timestamp, cid, bytes(msg.data), True)
+            h(cid, msg.data, now)
+        stats.frames_rx += n_rx
         drives_fresh = want <= got
         force_fresh = self._wrench is not None
         if not drives_fresh:

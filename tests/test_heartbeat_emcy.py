@@ -132,3 +132,50 @@ def test_resume_forgives_a_gap_in_listening_but_not_a_dead_node() -> None:
     assert mon.check(0.55) == []  # silence counts from the resume
     mon.feed(0x701, b"\x05", 0.56)
     assert mon.check(0.65) == [2]  # node 2 really is gone
+
+
+def test_a_heartbeat_stamped_earlier_than_the_last_still_counts() -> None:
+    # check() keeps the earliest reference time between calls: a frame stamped before it (a
+    # second clock, a replayed backlog) must lower it, or a node would be found late.
+    mon = HeartbeatMonitor([1, 2], 0.1)
+    mon.start(1.0)
+    mon.feed(0x701, b"\x05", 1.0)
+    mon.feed(0x702, b"\x05", 1.0)
+    assert mon.check(1.05) == []
+    mon.feed(0x702, b"\x05", 0.5)  # node 2 last heard at 0.5 now
+    assert mon.check(1.05) == [2]
+
+
+def test_start_after_a_check_moves_a_silent_node_deadline_back() -> None:
+    mon = HeartbeatMonitor([1], 0.1)
+    mon.start(10.0)
+    assert mon.check(10.05) == []
+    mon.start(9.0)  # supervision declared to have begun earlier: node 1 is overdue already
+    assert mon.check(10.05) == [1]
+
+
+_EVENTS = st.lists(
+    st.tuples(st.sampled_from(["feed1", "feed2", "check", "resume"]), st.floats(0.0, 0.3)), max_size=30
+)
+
+
+@given(_EVENTS)
+def test_check_agrees_with_the_rule_written_out(events: list[tuple[str, float]]) -> None:
+    # The rule from check()'s docstring, by hand: lost when silent (since the last heartbeat,
+    # the start or the last resume, whichever is latest) for more than timeout_s.
+    mon = HeartbeatMonitor([1, 2], 0.1)
+    mon.start(0.0)
+    last = {1: 0.0, 2: 0.0}
+    listen = 0.0
+    t = 0.0
+    for kind, dt in events:
+        t += dt
+        if kind == "feed1" or kind == "feed2":
+            node = int(kind[-1])
+            mon.feed(0x700 + node, b"\x05", t)
+            last[node] = t
+        elif kind == "resume":
+            mon.resume(t)
+            listen = t
+        else:
+            assert mon.check(t) == [n for n in (1, 2) if t - max(last[n], listen) > 0.1]

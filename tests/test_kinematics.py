@@ -61,3 +61,24 @@ def test_h_bot_geometry_of_the_default_config() -> None:
     assert xn == pytest.approx(0.0) and xt == pytest.approx(math.pi * r)
     # 1 N along ⊥ needs r/2 N·m on each motor
     assert kin.forces_to_torques(1.0, 0.0) == pytest.approx((r / 2, r / 2))
+
+
+def _finger(ax: tuple[str, str], px: float, py: float) -> tuple[float, float]:
+    """Carriage → finger by the config's axis names ("+x", "-y"), written out here (docs/conventions.md)."""
+    pick = {"x": px, "y": py}
+    return tuple((1.0 if a[0] == "+" else -1.0) * pick[a[1]] for a in ax)  # type: ignore[return-value]
+
+
+@given(st.sampled_from([("+x", "+y"), ("-x", "+y"), ("+y", "-x"), ("-y", "-x")]),
+       st.sampled_from([(1, 1), (-1, 1), (1, -1)]), vals, vals)  # fmt: skip
+def test_maps_are_p_equals_j_q_to_the_bit(ax: tuple[str, str], signs: tuple[int, int], q1: float, q2: float) -> None:
+    # The same floats as p = (r/2) [[1, 1], [1, −1]] q (and F = J⁻ᵀ τ) with the signs applied
+    # around it, −0.0 included: a seed's recording must not change with how the maps are coded.
+    kin = kin_for(*ax, signs)
+    a, b = signs[0] * q1, signs[1] * q2
+    r = 0.015
+    for got, want in (
+        (kin.forward(q1, q2), _finger(ax, r / 2 * (a + b), r / 2 * (a - b))),
+        (kin.torques_to_forces(q1, q2), _finger(ax, (a + b) / r, (a - b) / r)),  # torque_sign 1
+    ):
+        assert got == want and [math.copysign(1.0, v) for v in got] == [math.copysign(1.0, v) for v in want]
