@@ -640,7 +640,8 @@ class HMan:
     def write(self, cmd: Command) -> Command:
         """Send this cycle's RPDOs; returns the command actually applied after the drives'
         quantisation (‰ of rated torque) and clipping at 0x6072, which the estimator should use."""
-        t1, t2 = self.kin.forces_to_torques(cmd.u_normal, cmd.u_tangential)
+        kin = self.kin
+        t1, t2 = kin.forces_to_torques(cmd.u_normal, cmd.u_tangential)
         lim = self._max_pm
         r1, r2 = self._rated
         p1, p2 = torque_to_permille(t1, r1), torque_to_permille(t2, r2)
@@ -662,8 +663,9 @@ class HMan:
             for msg, _, _ in rpdos:
                 hook(now, msg.arbitration_id, msg.data, False)
         self.permille_sent = pm
-        sent = self.torque_sent = (permille_to_torque(pm[0], r1), permille_to_torque(pm[1], r2))
-        un, ut = self.kin.torques_to_forces(*sent)
+        s1, s2 = permille_to_torque(pm[0], r1), permille_to_torque(pm[1], r2)
+        self.torque_sent = (s1, s2)
+        un, ut = kin.torques_to_forces(s1, s2)
         return _applied(un, ut)
 
     def resume_supervision(self, max_frames: int = 100_000) -> int:
