@@ -1,7 +1,8 @@
 """Heartbeat consumer: which drives are alive, and in which NMT state.
 
 canopen's ``NmtMaster`` records the last heartbeat of a node but never supervises it; the loop
-needs "has any drive gone silent?" every cycle, so this is a few dict look-ups per call. The
+needs "has any drive gone silent?" every cycle, so a call compares one float while no node can be
+overdue (the earliest reference time is kept) and looks at each node only past that. The
 monitor is clock-agnostic: ``feed`` and ``check`` must use the same clock (e.g. the frames'
 ``msg.timestamp`` and ``time.time()``, or the simulated time in lockstep).
 """
