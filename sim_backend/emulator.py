@@ -148,7 +148,8 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._encoder_offset = cfg.plant.encoder_offset_rad
-        self._feedback()
+        for d, f in zip(self.drives, self._feedback(), strict=True):
+            d.set_feedback(*f)
 
     def _surface(self, obj: object, rng: np.random.Generator) -> SurfaceParams | None:
         distance = self.cfg.plant.surface_distance_m
@@ -248,17 +249,17 @@ class Emulator:
         self.plant.step(u_n, u_t, period)
         t = self.sim_time = self.sim_time + period
         self.stats.syncs += 1
-        self._feedback(t1, t2)
-        for d in drives:
-            d.on_sync(t)
+        f1, f2 = self._feedback(t1, t2)
+        drives[0].on_sync(t, f1)
+        drives[1].on_sync(t, f2)
 
-    def _feedback(self, t1: float = 0.0, t2: float = 0.0) -> None:
+    def _feedback(self, t1: float = 0.0, t2: float = 0.0) -> tuple[tuple[float, float, float], ...]:
+        """What each drive measures now: (position rad, velocity rad/s, torque N·m)."""
         p = self.plant
         q1, q2 = self.kin.inverse(p.x_normal, p.x_tangential)
         w1, w2 = self.kin.inverse(p.v_normal, p.v_tangential)
         off1, off2 = self._encoder_offset  # what the encoders read at home (plant.encoder_offset_rad)
-        self.drives[0].set_feedback(q1 + off1, w1, t1)
-        self.drives[1].set_feedback(q2 + off2, w2, t2)
+        return (q1 + off1, w1, t1), (q2 + off2, w2, t2)
 
     def poll(self, now: float | None = None) -> None:
         """Send what is due by time rather than by frame (heartbeats); ``now`` on :attr:`clock`.

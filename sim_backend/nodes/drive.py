@@ -271,6 +271,7 @@ class EmulatedDrive:
         self._inc_per_rev = drives_cfg.encoder_increments_per_rev
         self._sync_cob_id = 0x080
         self._t = 0.0  # simulated time of the last SYNC
+        self._velocity_rad_s = 0.0  # velocity actual (0x606C) as last measured, in rad/s
         self._auto_pending = False  # a drive-side transition (fault reaction, quick stop) is due
         self._limit_key = 0x6072 if has(od, 0x6072) else None
         self._rated_key, self._rated_to_nm, self._rated_currents, self._rated_current_ma = (
@@ -417,9 +418,19 @@ class EmulatedDrive:
         if self._pdo.pending:
             self._pdo.actuate()
 
-    def on_sync(self, t: float) -> int:
-        """One SYNC at simulated time ``t`` (s): actuate synchronous RPDOs, then send the TPDOs
-        that are due. Returns the number of TPDOs sent."""
+    def on_sync(self, t: float, feedback: tuple[float, float, float] | None = None) -> int:
+        """One SYNC at simulated time ``t`` (s): store ``feedback`` (position rad, velocity
+        rad/s, torque N·m: :meth:`set_feedback`, one call less at every SYNC), actuate
+        synchronous RPDOs, then send the TPDOs that are due. Returns the number of TPDOs sent."""
+        if feedback is not None:  # set_feedback written out: a call less per drive and SYNC
+            position_rad, velocity_rad_s, torque_nm = feedback
+            v = self._v
+            ipr = self._inc_per_rev
+            v[0x6064] = rad_to_increments(position_rad, ipr)
+            self._velocity_rad_s = velocity_rad_s
+            if self._pdo.velocity_mapped:
+                v[0x606C] = rad_to_increments(velocity_rad_s, ipr)
+            v[0x6077] = torque_to_permille(torque_nm, v[self._rated_key] * self._rated_to_nm)
         if self.silent:
             return 0
         self._t = t
@@ -502,7 +513,9 @@ class EmulatedDrive:
         v = self._v
         ipr = self._inc_per_rev
         v[0x6064] = rad_to_increments(position_rad, ipr)
-        v[0x606C] = rad_to_increments(velocity_rad_s, ipr)
+        self._velocity_rad_s = velocity_rad_s
+        if self._pdo.velocity_mapped:  # else 0x606C is converted only when read (_on_read)
+            v[0x606C] = rad_to_increments(velocity_rad_s, ipr)
         v[0x6077] = torque_to_permille(torque_nm, v[self._rated_key] * self._rated_to_nm)
 
     # ------------------------------------------------------------------ faults, NMT, state
@@ -835,6 +848,8 @@ class EmulatedDrive:
     # ------------------------------------------------------------------ internals: OD access
     def _on_read(self, index: int, subindex: int, od: ODVariable) -> int | None:
         key = value_key(index, subindex)
+        if key == 0x606C and not self._pdo.velocity_mapped:  # kept in rad/s: see set_feedback
+            return rad_to_increments(self._velocity_rad_s, self._inc_per_rev)
         value = self._v.get(key)
         if value is not None or index in self.node.data_store:
             return value  # None: LocalNode serves the stored value

@@ -75,9 +75,9 @@ class PdoChannel:
 
     __slots__ = (
         "cob_id", "comm", "count", "entries", "event_ms", "event_s", "inhibit", "inhibit_s",
-        "keys", "last_data", "last_rx_t", "last_t", "length_error", "mapping", "msg", "number",
-        "pack_values", "pending", "plain", "rx", "size", "struct", "sync", "sync_count", "timed_out", "trans",
-        "valid",
+        "keys", "last_data", "last_rx_t", "last_t", "last_values", "length_error", "mapped_values",
+        "mapping", "msg", "number", "pack_values", "pending", "plain", "rx", "size", "struct",
+        "sync", "sync_count", "timed_out", "trans", "valid",
     )  # fmt: skip
 
     def __init__(self, rx: bool, number: int, n_entries: int) -> None:
@@ -96,6 +96,8 @@ class PdoChannel:
         self.keys: tuple[int, ...] = ()  # value_key of each mapped object
         #: The TPDO's payload from the values dict, built with the mapping (no list per SYNC).
         self.pack_values: Callable[[dict[int, int]], bytes] = _pack_nothing
+        #: the mapped values themselves (a bare value for one key, a tuple for several)
+        self.mapped_values: Callable[[dict[int, int]], object] = _pack_nothing
         self.size = 0
         self.plain = True  # no mapped object needs a handler: apply with one dict.update
         self.sync = False
@@ -106,6 +108,9 @@ class PdoChannel:
 
     def reset_runtime(self) -> None:
         self.last_data: bytes | None = None
+        #: the mapped values last_data was packed from (an event TPDO unchanged is not packed
+        #: again), or _UNKNOWN: compare payloads
+        self.last_values: object = _UNKNOWN
         self.last_t = -math.inf
         self.sync_count = 0
         self.pending: bytes | None = None
@@ -116,6 +121,9 @@ class PdoChannel:
     @property
     def label(self) -> str:
         return f"{'R' if self.rx else 'T'}PDO{self.number}"
+
+
+_UNKNOWN = object()  # PdoChannel.last_values when the values behind last_data are not kept
 
 
 def _pack_nothing(values: dict[int, int]) -> bytes:
@@ -175,6 +183,7 @@ class PdoEngine:
         self.tpdo_active: tuple[PdoChannel, ...] = ()
         self._rpdo_deadlines: tuple[PdoChannel, ...] = ()
         self.pending: list[PdoChannel] = []
+        self.velocity_mapped = False  # _rebuild
         self.config_version = 0  # bumped whenever the PDO configuration changes
         #: Counters for tests and the emulator's statistics.
         self.rpdo_received = 0
@@ -295,6 +304,8 @@ class PdoEngine:
         ch.size = ch.struct.size if ch.struct else 0
         ch.plain = not any(k in self._setters for k in ch.keys)
         ch.pack_values = _values_packer(ch.struct, ch.keys)
+        ch.mapped_values = operator.itemgetter(*ch.keys) if ch.keys else _pack_nothing
+        ch.last_values = _UNKNOWN  # another mapping: the old values say nothing about last_data
         for k in ch.keys:
             self.values.setdefault(k, 0)  # an object the drive did not track yet
 
@@ -314,6 +325,8 @@ class PdoEngine:
             if ch.valid and ch.count:
                 ch.msg = can.Message(arbitration_id=ch.cob_id, is_extended_id=False, data=bytes(ch.size))
         self.tpdo_active = tuple(ch for ch in self.tpdos if ch.valid and ch.count)
+        #: a TPDO maps velocity actual 0x606C: the drive keeps its value current at every SYNC
+        self.velocity_mapped = any(0x606C in ch.keys for ch in self.tpdo_active)
         live = {ch for chs in self.rpdo_by_cob.values() for ch in chs}
         for ch in self.pending:
             if ch not in live or not ch.sync:
@@ -398,20 +411,31 @@ class PdoEngine:
                     continue
                 ch.sync_count = 0
                 data = ch.pack_values(v)
+                values = _UNKNOWN
             else:
-                data = ch.pack_values(v)
-                if tt == 0:  # acyclic synchronous: at SYNC, when something changed
-                    if data == ch.last_data:
+                # The statusword's TPDO: its values rarely change, so compare them first and
+                # pack only a change (equal values pack to equal payloads; a change that packs
+                # to the same payload, e.g. a REAL32's rounding, is judged on the payload below).
+                values = ch.mapped_values(v)
+                if values == ch.last_values:  # no change: only the event timer sends it again
+                    if tt == 0 or not ch.event_s or t - ch.last_t < ch.event_s - _EPS_S:
                         continue
-                elif data != ch.last_data:  # event-driven: a change, unless inhibited
-                    if t - ch.last_t < ch.inhibit_s - _EPS_S:
-                        continue  # still differs at a later SYNC, so it goes out then
-                elif not ch.event_s or t - ch.last_t < ch.event_s - _EPS_S:
-                    continue
+                    data = ch.last_data
+                else:
+                    data = ch.pack_values(v)
+                    if tt == 0:  # acyclic synchronous: at SYNC, when something changed
+                        if data == ch.last_data:
+                            continue
+                    elif data != ch.last_data:  # event-driven: a change, unless inhibited
+                        if t - ch.last_t < ch.inhibit_s - _EPS_S:
+                            continue  # still differs at a later SYNC, so it goes out then
+                    elif not ch.event_s or t - ch.last_t < ch.event_s - _EPS_S:
+                        continue
             msg = ch.msg
             msg.data = data
             send(msg)
             ch.last_data = data
+            ch.last_values = values
             ch.last_t = t
             sent += 1
         self.tpdo_sent += sent
