@@ -141,8 +141,12 @@ class Emulator:
         self._booted = False
         self._polled_at: float | None = None  # ``now`` of the last poll
         self.faults = None  # a sim_backend.faults.FaultInjector installs itself here
-        #: the time heartbeats, consumer timeouts and boot delays run on (:meth:`lockstep`)
+        #: the time heartbeats, consumer timeouts and boot delays run on (set it only with
+        #: :meth:`lockstep` and :meth:`wall_clock`, which keep :attr:`lockstep_now` with it)
         self.clock: Callable[[], float] = time.monotonic
+        #: on the lockstep clock, what :attr:`clock` reads now (it moves only at a SYNC), else
+        #: None: the inline bus reads it ~6 times a cycle without calling the clock
+        self.lockstep_now: float | None = None
         self._stop = threading.Event()
         self._started = threading.Event()
         self._thread: threading.Thread | None = None
@@ -248,6 +252,8 @@ class Emulator:
         period = self.period
         self.plant.step(u_n, u_t, period)
         t = self.sim_time = self.sim_time + period
+        if self.lockstep_now is not None:
+            self.lockstep_now = self.clock()
         self.stats.syncs += 1
         f1, f2 = self._feedback(t1, t2)
         drives[0].on_sync(t, f1)
@@ -343,6 +349,7 @@ class Emulator:
         (a threaded emulator keeps its wall-clock thread)."""
         clock = LockstepClock(self)
         self.clock = clock
+        self.lockstep_now = clock()
         for d in self.drives:
             d.clock = clock
         return clock
@@ -357,6 +364,7 @@ class Emulator:
             return
         lead = self.clock() - time.monotonic()
         self.clock = time.monotonic
+        self.lockstep_now = None
         for d in self.drives:
             d.clock = time.monotonic
             d.shift_time(lead)

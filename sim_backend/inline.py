@@ -81,7 +81,10 @@ class InlineBus(can.BusABC):
         """The time of the time-driven frames: the emulator's clock (``Emulator.lockstep``), else
         the wall clock."""
         emulator = self.emulator
-        return time.monotonic() if emulator is None else emulator.clock()
+        if emulator is None:
+            return time.monotonic()
+        now = emulator.lockstep_now  # the lockstep clock's reading, without calling it
+        return emulator.clock() if now is None else now
 
     def shutdown(self) -> None:
         self.emulator_end.shutdown()
@@ -126,10 +129,16 @@ class InlineBus(can.BusABC):
         rx = self._rx
         if rx:
             emulator = self.emulator  # self.clock() without its own call: ~5 times a cycle
-            if emulator is None or emulator.clock() < self._next_poll:
+            if emulator is None:
                 return rx.popleft()
-        if timeout == 0.0:
-            return self._recv_internal(0.0)[0]
+            now = emulator.lockstep_now
+            if (emulator.clock() if now is None else now) < self._next_poll:
+                return rx.popleft()
+        if timeout == 0.0 or self.emulator is not None:
+            # What python-can's recv loop would come to: with an emulator, _recv_internal
+            # returns no frame only once the timeout has run out (it waits for the time-driven
+            # frames itself), and its frames are already filtered.
+            return self._recv_internal(timeout)[0]
         return super().recv(timeout)
 
     def _send_periodic_internal(
@@ -159,8 +168,8 @@ class InlineBus(can.BusABC):
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         rx = self._rx
         clock = self.clock
+        now = clock()
         emulator = self.emulator
-        now = clock() if emulator is None else emulator.clock()  # self.clock(), one call less
         polled = emulator is not None and now >= self._next_poll
         if polled:
             # Heartbeats are due by their clock's time, also while frames keep arriving (flat out).
