@@ -28,8 +28,9 @@ thread that does, per received frame::
     if can_id == drive.sync_cob_id:                  # SYNC: one period of lockstep
         plant.step([d.torque_command_nm for d in drives])
         for d in drives:
-            d.set_feedback(...)                      # the state at the end of the step
-            d.on_sync(t)                             # actuate this period's RPDOs, send TPDOs
+            d.on_sync(t, feedback)                   # store the state at the end of the step
+                                                     # (set_feedback), actuate this period's
+                                                     # RPDOs, send TPDOs
     else:
         handled = False
         for d in drives:                             # a COB-ID may feed several drives
@@ -53,7 +54,8 @@ is OPERATION ENABLED: only the master can zero it first.
 All values crossing this API are SI and in the drive's own direction (``motor_sign`` is the
 core's business, mirroring the master's façade). Only the emulator thread should call
 :meth:`handle_frame`, :meth:`on_sync` and :meth:`poll`; :meth:`inject_fault` and
-:meth:`set_feedback` may come from another thread.
+:meth:`set_feedback` may come from another thread. Velocity actual 0x606C is kept in rad/s and
+converted to increments/s only when read by SDO, unless a TPDO maps it (then at every SYNC).
 """
 
 from __future__ import annotations
