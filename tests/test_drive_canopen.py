@@ -528,6 +528,28 @@ def test_set_feedback_quantises(lockstep):
     assert lockstep.sdo[0x6064].raw == -120000 and lockstep.sdo[0x6077].raw == -1000
 
 
+def test_velocity_measured_before_a_tpdo_maps_it_goes_out_in_that_tpdo(lockstep):
+    """0x606C is kept in rad/s while no TPDO maps it: mapping it later must send the velocity
+    last measured, not a stale count."""
+    ls, d = lockstep, lockstep.drive
+    d.set_feedback(0.0, 0.25, 0.0)  # 0.25 rad/s x 40000 / 2π = 1591.5 increments/s
+    assert ls.sdo[0x606C].raw == 1592
+    rec, mapping = ls.sdo[0x1800], ls.sdo[0x1A00]
+    cob = rec[1].raw & 0x7FF
+    rec[1].raw = cob | 0x80000000
+    mapping[0].raw = 0
+    mapping[1].raw = 0x606C0020  # velocity actual, 32 bits
+    mapping[0].raw = 1
+    rec[2].raw = 1  # every SYNC
+    rec[1].raw = cob
+    for comm in (0x1801, 0x1802):
+        ls.sdo[comm][1].raw = ls.sdo[comm][1].raw | 0x80000000
+    ls.operational()
+    ls.sync()  # on_sync without feedback: the TPDO packs what is stored
+    (frame,) = ls.frames()
+    assert frame.arbitration_id == cob and struct.unpack("<i", frame.data) == (1592,)
+
+
 def test_wrong_length_rpdo_counted_not_applied(lockstep):
     ls, d = lockstep, lockstep.drive
     ls.operational()

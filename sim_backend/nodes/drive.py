@@ -865,9 +865,16 @@ class EmulatedDrive:
             setter(od.decode_raw(data))
         elif self._pdo.owns(index):
             self._pdo.write(index, subindex, od.decode_raw(data))
+            self._velocity_to_values()
             self.on_rx_change()
         elif key in self._v:
             self._v[key] = od.decode_raw(data)
+
+    def _velocity_to_values(self) -> None:
+        """A TPDO may map 0x606C now: its value as last measured, not as last converted (set_feedback
+        converts it only while one does)."""
+        if self._pdo.velocity_mapped:
+            self._v[0x606C] = rad_to_increments(self._velocity_rad_s, self._inc_per_rev)
 
     @staticmethod
     def _read_only(value: int) -> None:
@@ -933,4 +940,5 @@ class EmulatedDrive:
                 self._consumer.configure(sub, od_value(od, 0x1016, sub))
         self._error_behaviour = od_value(od, 0x1029, 1) if has(od, 0x1029, 1) else None
         self._pdo.load_defaults(self.eds_path)
+        self._velocity_to_values()
         self.on_rx_change()
