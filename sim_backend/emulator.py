@@ -141,14 +141,19 @@ class Emulator:
         self._booted = False
         self._polled_at: float | None = None  # ``now`` of the last poll
         self.faults = None  # a sim_backend.faults.FaultInjector installs itself here
-        #: the time heartbeats, consumer timeouts and boot delays run on (:meth:`lockstep`)
+        #: the time heartbeats, consumer timeouts and boot delays run on (set it only with
+        #: :meth:`lockstep` and :meth:`wall_clock`, which keep :attr:`lockstep_now` with it)
         self.clock: Callable[[], float] = time.monotonic
+        #: on the lockstep clock, what :attr:`clock` reads now (it moves only at a SYNC), else
+        #: None: the inline bus reads it ~6 times a cycle without calling the clock
+        self.lockstep_now: float | None = None
         self._stop = threading.Event()
         self._started = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._encoder_offset = cfg.plant.encoder_offset_rad
-        self._feedback()
+        for d, f in zip(self.drives, self._feedback(), strict=True):
+            d.set_feedback(*f)
 
     def _surface(self, obj: object, rng: np.random.Generator) -> SurfaceParams | None:
         distance = self.cfg.plant.surface_distance_m
@@ -247,18 +252,20 @@ class Emulator:
         period = self.period
         self.plant.step(u_n, u_t, period)
         t = self.sim_time = self.sim_time + period
+        if self.lockstep_now is not None:
+            self.lockstep_now = self.clock()
         self.stats.syncs += 1
-        self._feedback(t1, t2)
-        for d in drives:
-            d.on_sync(t)
+        f1, f2 = self._feedback(t1, t2)
+        drives[0].on_sync(t, f1)
+        drives[1].on_sync(t, f2)
 
-    def _feedback(self, t1: float = 0.0, t2: float = 0.0) -> None:
+    def _feedback(self, t1: float = 0.0, t2: float = 0.0) -> tuple[tuple[float, float, float], ...]:
+        """What each drive measures now: (position rad, velocity rad/s, torque N·m)."""
         p = self.plant
         q1, q2 = self.kin.inverse(p.x_normal, p.x_tangential)
         w1, w2 = self.kin.inverse(p.v_normal, p.v_tangential)
         off1, off2 = self._encoder_offset  # what the encoders read at home (plant.encoder_offset_rad)
-        self.drives[0].set_feedback(q1 + off1, w1, t1)
-        self.drives[1].set_feedback(q2 + off2, w2, t2)
+        return (q1 + off1, w1, t1), (q2 + off2, w2, t2)
 
     def poll(self, now: float | None = None) -> None:
         """Send what is due by time rather than by frame (heartbeats); ``now`` on :attr:`clock`.
@@ -342,6 +349,7 @@ class Emulator:
         (a threaded emulator keeps its wall-clock thread)."""
         clock = LockstepClock(self)
         self.clock = clock
+        self.lockstep_now = clock()
         for d in self.drives:
             d.clock = clock
         return clock
@@ -356,6 +364,7 @@ class Emulator:
             return
         lead = self.clock() - time.monotonic()
         self.clock = time.monotonic
+        self.lockstep_now = None
         for d in self.drives:
             d.clock = time.monotonic
             d.shift_time(lead)

@@ -28,8 +28,9 @@ thread that does, per received frame::
     if can_id == drive.sync_cob_id:                  # SYNC: one period of lockstep
         plant.step([d.torque_command_nm for d in drives])
         for d in drives:
-            d.set_feedback(...)                      # the state at the end of the step
-            d.on_sync(t)                             # actuate this period's RPDOs, send TPDOs
+            d.on_sync(t, feedback)                   # store the state at the end of the step
+                                                     # (set_feedback), actuate this period's
+                                                     # RPDOs, send TPDOs
     else:
         handled = False
         for d in drives:                             # a COB-ID may feed several drives
@@ -53,7 +54,8 @@ is OPERATION ENABLED: only the master can zero it first.
 All values crossing this API are SI and in the drive's own direction (``motor_sign`` is the
 core's business, mirroring the master's façade). Only the emulator thread should call
 :meth:`handle_frame`, :meth:`on_sync` and :meth:`poll`; :meth:`inject_fault` and
-:meth:`set_feedback` may come from another thread.
+:meth:`set_feedback` may come from another thread. Velocity actual 0x606C is kept in rad/s and
+converted to increments/s only when read by SDO, unless a TPDO maps it (then at every SYNC).
 """
 
 from __future__ import annotations
@@ -271,6 +273,7 @@ class EmulatedDrive:
         self._inc_per_rev = drives_cfg.encoder_increments_per_rev
         self._sync_cob_id = 0x080
         self._t = 0.0  # simulated time of the last SYNC
+        self._velocity_rad_s = 0.0  # velocity actual (0x606C) as last measured, in rad/s
         self._auto_pending = False  # a drive-side transition (fault reaction, quick stop) is due
         self._limit_key = 0x6072 if has(od, 0x6072) else None
         self._rated_key, self._rated_to_nm, self._rated_currents, self._rated_current_ma = (
@@ -417,9 +420,19 @@ class EmulatedDrive:
         if self._pdo.pending:
             self._pdo.actuate()
 
-    def on_sync(self, t: float) -> int:
-        """One SYNC at simulated time ``t`` (s): actuate synchronous RPDOs, then send the TPDOs
-        that are due. Returns the number of TPDOs sent."""
+    def on_sync(self, t: float, feedback: tuple[float, float, float] | None = None) -> int:
+        """One SYNC at simulated time ``t`` (s): store ``feedback`` (position rad, velocity
+        rad/s, torque N·m: :meth:`set_feedback`, one call less at every SYNC), actuate
+        synchronous RPDOs, then send the TPDOs that are due. Returns the number of TPDOs sent."""
+        if feedback is not None:  # set_feedback written out: a call less per drive and SYNC
+            position_rad, velocity_rad_s, torque_nm = feedback
+            v = self._v
+            ipr = self._inc_per_rev
+            v[0x6064] = rad_to_increments(position_rad, ipr)
+            self._velocity_rad_s = velocity_rad_s
+            if self._pdo.velocity_mapped:
+                v[0x606C] = rad_to_increments(velocity_rad_s, ipr)
+            v[0x6077] = torque_to_permille(torque_nm, v[self._rated_key] * self._rated_to_nm)
         if self.silent:
             return 0
         self._t = t
@@ -502,7 +515,9 @@ class EmulatedDrive:
         v = self._v
         ipr = self._inc_per_rev
         v[0x6064] = rad_to_increments(position_rad, ipr)
-        v[0x606C] = rad_to_increments(velocity_rad_s, ipr)
+        self._velocity_rad_s = velocity_rad_s
+        if self._pdo.velocity_mapped:  # else 0x606C is converted only when read (_on_read)
+            v[0x606C] = rad_to_increments(velocity_rad_s, ipr)
         v[0x6077] = torque_to_permille(torque_nm, v[self._rated_key] * self._rated_to_nm)
 
     # ------------------------------------------------------------------ faults, NMT, state
@@ -835,6 +850,8 @@ class EmulatedDrive:
     # ------------------------------------------------------------------ internals: OD access
     def _on_read(self, index: int, subindex: int, od: ODVariable) -> int | None:
         key = value_key(index, subindex)
+        if key == 0x606C and not self._pdo.velocity_mapped:  # kept in rad/s: see set_feedback
+            return rad_to_increments(self._velocity_rad_s, self._inc_per_rev)
         value = self._v.get(key)
         if value is not None or index in self.node.data_store:
             return value  # None: LocalNode serves the stored value
@@ -848,9 +865,16 @@ class EmulatedDrive:
             setter(od.decode_raw(data))
         elif self._pdo.owns(index):
             self._pdo.write(index, subindex, od.decode_raw(data))
+            self._velocity_to_values()
             self.on_rx_change()
         elif key in self._v:
             self._v[key] = od.decode_raw(data)
+
+    def _velocity_to_values(self) -> None:
+        """A TPDO may map 0x606C now: its value as last measured, not as last converted (set_feedback
+        converts it only while one does)."""
+        if self._pdo.velocity_mapped:
+            self._v[0x606C] = rad_to_increments(self._velocity_rad_s, self._inc_per_rev)
 
     @staticmethod
     def _read_only(value: int) -> None:
@@ -916,4 +940,5 @@ class EmulatedDrive:
                 self._consumer.configure(sub, od_value(od, 0x1016, sub))
         self._error_behaviour = od_value(od, 0x1029, 1) if has(od, 0x1029, 1) else None
         self._pdo.load_defaults(self.eds_path)
+        self._velocity_to_values()
         self.on_rx_change()
