@@ -182,6 +182,9 @@ class HMan:
         #: per drive, the last SDO answer heard in the cyclic phase (the supervisor's read-back of
         #: 0x6071, hman_driver.readback: it takes and clears it), None while none came
         self.sdo_answers: list[bytes | None] = [None] * len(self.cfg.drives.nodes)
+        #: per drive, until when (perf_counter) the answer to a cyclic SDO request (send_sdo) may
+        #: still come; None when none is on its way (see _await_sdo_answers)
+        self._sdo_due: list[float | None] = [None] * len(self.cfg.drives.nodes)
         #: the time the drives' heartbeats are judged on (heartbeat_timeout_s); a flat-out run on
         #: the built-in emulator gives it the emulator's lockstep time (sim_backend.Emulator.lockstep)
         self.clock: Callable[[], float] = time.perf_counter
@@ -338,6 +341,7 @@ class HMan:
         self.resume_supervision()
 
     def end_cyclic(self) -> None:
+        self._await_sdo_answers()
         self._cyclic = False
         self._start_notifier()
 
@@ -555,10 +559,11 @@ class HMan:
         if role.kind == SDO_RESPONSE:
             # In the cyclic phase: the answer to a read-back (send_sdo), kept for whoever asked
             # (a late answer to a timed-out set-up request is kept too, and not what they asked).
-            answers, d = self.sdo_answers, role.index
+            answers, due, d = self.sdo_answers, self._sdo_due, role.index
 
             def sdo_response(cid: int, data: bytes, now: float) -> None:
                 answers[d] = bytes(data)
+                due[d] = None
 
             return sdo_response
         raise ValueError(f"no handler for {role}")
@@ -710,6 +715,7 @@ class HMan:
         """One SDO request (8 bytes) to drive index ``d`` in the cyclic phase, without waiting:
         its answer lands in :attr:`sdo_answers` (the supervisor's read-back of 0x6071)."""
         msg = can.Message(arbitration_id=SDO_REQUEST_BASE + self.node_ids[d], data=data, is_extended_id=False)
+        self._sdo_due[d] = time.perf_counter() + self.cfg.drives.sdo_timeout_s
         self.bus.send(msg)
         self.stats.frames_tx += 1
         if self.frame_hook is not None:
@@ -833,7 +839,31 @@ class HMan:
                 break
             self._handle(msg, time.perf_counter())
         lost = set(self.lost_drives())
-        return [d for d, n in enumerate(self.node_ids) if n not in lost]
+        alive = [d for d, n in enumerate(self.node_ids) if n not in lost]
+        self._await_sdo_answers(alive)
+        return alive
+
+    def _await_sdo_answers(self, drives: Sequence[int] | None = None) -> None:
+        """Before canopen's SDO client takes the channel back (the shutdown's SDO check,
+        :meth:`end_cyclic`): let the answers to cyclic requests still on their way arrive first,
+        each until its request's ``drives.sdo_timeout_s``. canopen empties its response queue only
+        before it sends a request, so a read-back's answer arriving just after the first
+        shutdown request would be taken as that request's answer (``SdoCommunicationError``, and
+        the real answer then confuses the next request). ``drives``: the indices to wait for
+        (default all; a drive whose heartbeat is lost would only run out its timeout)."""
+        due = self._sdo_due
+        wait = range(len(due)) if drives is None else drives
+        while True:
+            pending = [due[d] for d in wait if due[d] is not None]
+            remaining = max(pending, default=0.0) - time.perf_counter()
+            if not pending or remaining <= 0:
+                break
+            msg = self.bus.recv(remaining)
+            if msg is None:
+                break
+            self._handle(msg, time.perf_counter())
+        for d in range(len(due)):
+            due[d] = None
 
     def __enter__(self) -> HMan:
         return self

@@ -206,3 +206,26 @@ def test_a_controlword_without_an_event_rpdo_is_refused_before_set_up() -> None:
             HMan(cfg, bus=bus)
     finally:
         bus.shutdown()
+
+
+def test_the_shutdown_waits_for_a_read_back_answer_still_on_its_way(rig, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A 0x6071 read-back (CiA 301 expedited upload) sent in the trial's last cycle may be answered
+    after the shutdown's drain: canopen's SDO client would take that answer as the one to its own
+    first request (SdoCommunicationError). The shutdown reads on until it came (found in review)."""
+    robot = rig[0]
+    robot.setup()
+    answer = can.Message(arbitration_id=0x581, data=bytes.fromhex("4B 71 60 00 2A 00 00 00"), is_extended_id=False)
+    waits: list[float | None] = []
+    on_its_way = [answer]
+
+    def late(timeout: float | None = None) -> can.Message | None:
+        """The bus as the shutdown sees it: empty when drained, the answer once it waits."""
+        waits.append(timeout)
+        return on_its_way.pop() if timeout and on_its_way else None
+
+    monkeypatch.setattr(robot.bus, "recv", late)
+    robot.send_sdo(0, bytes.fromhex("40 71 60 00 00 00 00 00"))
+    alive = robot._alive_drives()
+    assert robot.sdo_answers[0] == bytes(answer.data)
+    assert alive == [0, 1]
+    assert any(t is not None and 0 < t <= CFG.drives.sdo_timeout_s for t in waits)
