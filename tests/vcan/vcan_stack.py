@@ -297,7 +297,11 @@ class Candump:
 
     def __init__(self, candump: str, channel: str, path: Path) -> None:
         self.path = path
-        self.proc = subprocess.Popen([candump, "-L", channel], stdout=subprocess.PIPE)
+        # A big receive buffer (candump -r: SO_RCVBUFFORCE, root only; otherwise candump prints a
+        # fallback line into the log): with the default one a candump starved of CPU in the VM
+        # lost 13 of 5886 SYNCs of a run (the capture-completeness check failed under host load).
+        big = ["-r", str(32 << 20)] if os.geteuid() == 0 else []
+        self.proc = subprocess.Popen([candump, "-L", *big, channel], stdout=subprocess.PIPE)
         assert self.proc.stdout is not None
         try:
             self.tee: subprocess.Popen[bytes] | None = subprocess.Popen(
