@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -275,14 +276,16 @@ class NetFtClient:
     def feed(self, can_id: int, data: bytes) -> Wrench | None:
         """Take one reply frame (its length already checked against REPLY_LENGTH); returns the
         sample when the second gauge frame completes it."""
-        op = can_id & 0xF
-        if op == OP_READ_GAUGES:
-            self.first_gauges(data)
-            return None
-        if op == OP_GAUGES_B:
-            return self.second_gauges(data)
-        self.set_up_reply(op, data)
-        return None
+        return self.reply_handler(can_id & 0xF)(data)
+
+    def reply_handler(self, opcode: int) -> Callable[[bytes], Wrench | None]:
+        """What takes a reply on ``opcode``: the gauge read's two halves, else a set-up reply
+        (the master binds it once per reply id instead of going through :meth:`feed`)."""
+        if opcode == OP_READ_GAUGES:
+            return self.first_gauges
+        if opcode == OP_GAUGES_B:
+            return self.second_gauges
+        return partial(self.set_up_reply, opcode)
 
     def set_up_reply(self, opcode: int, data: bytes) -> None:
         """A reply on any other opcode (a set-up request's): kept by opcode for :meth:`setup`."""

@@ -23,7 +23,6 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 
 import can
@@ -35,7 +34,7 @@ from .canids import EMCY, HEARTBEAT, NETFT, SDO_RESPONSE, TPDO, Role, master_rec
 from .cia402 import Command as Cw
 from .cia402 import DriveState, decode_state
 from .codecs.can_error import classify
-from .codecs.netft import OP_GAUGES_B, OP_READ_GAUGES, REPLY_LENGTH, Wrench, axis_index, can_id
+from .codecs.netft import REPLY_LENGTH, Wrench, axis_index, can_id
 from .codecs.pdo import PdoCodec
 from .codecs.scaling import increments_to_rad, permille_to_torque, torque_to_permille
 from .config import DriveNodeConfig, HManConfig, load_config, resolve
@@ -90,16 +89,6 @@ class Command:
         _set_u_tangential(self, u_tangential)
 
 
-def _applied(u_normal: float, u_tangential: float) -> Command:
-    """``Command(u_normal, u_tangential)`` for :meth:`HMan.write`'s return, once a cycle, without
-    even the ``__init__`` frame."""
-    cmd = _new_object(Command)
-    _set_u_normal(cmd, u_normal)
-    _set_u_tangential(cmd, u_tangential)
-    return cmd
-
-
-_new_object = object.__new__
 _set_u_normal = Command.__dict__["u_normal"].__set__
 _set_u_tangential = Command.__dict__["u_tangential"].__set__
 
@@ -517,12 +506,7 @@ class HMan:
             return tpdo
         if role.kind == NETFT:
             expected = REPLY_LENGTH[role.index]
-            ft = self.netft
-            # the gauge read's two replies straight to their decoders; other replies (set-up)
-            # by opcode through feed()
-            take = {OP_READ_GAUGES: ft.first_gauges, OP_GAUGES_B: ft.second_gauges}.get(
-                role.index, partial(ft.set_up_reply, role.index)
-            )
+            take = self.netft.reply_handler(role.index)  # bound once: no opcode look-up per frame
 
             def netft(cid: int, data: bytes, now: float) -> None:
                 if len(data) != expected:
@@ -678,7 +662,7 @@ class HMan:
         s1, s2 = permille_to_torque(pm[0], r1), permille_to_torque(pm[1], r2)
         self.torque_sent = (s1, s2)
         un, ut = kin.torques_to_forces(s1, s2)
-        return _applied(un, ut)
+        return Command(un, ut)
 
     def resume_supervision(self, max_frames: int = 100_000) -> int:
         """Call when the bus was not read for a while (e.g. between set-up and a trial).
