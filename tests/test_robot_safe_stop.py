@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 import uuid
+from collections.abc import Callable
 
 import can
 import pytest
@@ -104,16 +105,22 @@ def test_each_drive_gets_its_own_torque_scaling() -> None:
         tap.shutdown()
 
 
+def pressing(robot: HMan, tap: can.BusABC) -> Callable[[int, int], None]:
+    """Set up, press for 5 cycles, forget what the tap saw so far; the real send_controlword
+    (for a test to wrap)."""
+    robot.setup()
+    for _ in range(5):
+        cycle(robot, Command(1.0, 0.0))
+    drain(tap)
+    return robot.send_controlword
+
+
 def test_ctrl_c_during_shutdown_does_not_skip_the_remaining_steps(rig, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """A KeyboardInterrupt raised inside one shutdown step (a Ctrl-C arriving then) is held until
     every later step ran: the other drive is still quick-stopped and both get NMT pre-operational
     (CiA 301: 0x000, data 80 nn); then the interrupt goes on to the caller."""
     robot, _emu, tap = rig
-    robot.setup()
-    for _ in range(5):
-        cycle(robot, Command(1.0, 0.0))
-    drain(tap)
-    real = robot.send_controlword
+    real = pressing(robot, tap)
     calls: list[int] = []
 
     def interrupted_once(d: int, word: int) -> None:
@@ -137,11 +144,7 @@ def test_ctrl_c_while_shutdown_looks_for_live_drives_does_not_skip_the_sdo_check
     pre-operational (0x000, data 80 nn); then the interrupt goes on to the caller. On the old
     code the interrupt left the shutdown there: no SDO, no NMT."""
     robot, emu, tap = rig
-    robot.setup()
-    for _ in range(5):
-        cycle(robot, Command(1.0, 0.0))
-    drain(tap)
-    real = robot.send_controlword
+    real = pressing(robot, tap)
 
     def node2_pdo_lost(d: int, word: int) -> None:  # node 2 hears none of the PDO stop
         if d == 0:
